@@ -31,11 +31,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
-from scipy.stats import chi2
 
 from ankle_estimator.contract import G
 from ankle_estimator.filters.model import GRF_Z, N_STATE, R_COP, THETA, THETA_DOT, GYRO_BIAS, FilterConfig, \
     ProcessModel
+from ankle_estimator.filters.estimators import chi2_quantile_1dof
 from ankle_estimator.filters.ukf import merwe_weights
 
 #: Linear measurements of the joint update, in FilterEstimator's order; the last two are the
@@ -212,7 +212,7 @@ class DiffUKF:
         for j, name in enumerate(LINEAR_NAMES):
             H[j, list(_ROWS[name])] = 1.0
         self.H = torch.as_tensor(H, dtype=dtype)
-        self.gate = float(chi2.ppf(cfg.gate_probability, 1)) if cfg.gate_probability < 1.0 else math.inf
+        self.gate = chi2_quantile_1dof(cfg.gate_probability) if cfg.gate_probability < 1.0 else math.inf
         lo, hi = cfg.lower_upper()
         self.lo, self.hi = torch.as_tensor(lo, dtype=dtype), torch.as_tensor(hi, dtype=dtype)
         x0, P0 = cfg.prior()

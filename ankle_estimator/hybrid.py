@@ -81,8 +81,8 @@ class HybridEstimator:
     """'hybrid': the LSTM-UKF of the module docstring, behind the Estimator protocol.
 
     ``model``: an LSTM model path (default: the shipped model of ``case``); ``body_mass_kg``:
-    the user's mass, or None to estimate it online from the force sensor (the UKF's estimator,
-    shared with the LSTM's force scaling).
+    the user's mass, or None to estimate it online from the force sensor (one estimator, fed by
+    the UKF, shared with the LSTM's force scaling).
     """
     name = 'hybrid'
 
@@ -101,8 +101,7 @@ class HybridEstimator:
         self.ukf = UnscentedKalmanFilterEstimator(fcfg)
         self.ukf.register_measurement('lstm_theta', MEASUREMENTS['theta'])
         self.ukf.register_measurement('lstm_grf', MEASUREMENTS['grf'])
-        self.lstm = LSTMEstimator(model, case=case, body_mass_kg=body_mass_kg)
-        self._given_mass_kg = body_mass_kg   # as given (None = online); reset() restores it
+        self.lstm = LSTMEstimator(model, case=case, mass=self.ukf.mass)
         self._q_dropout = np.ones(N_STATE)
         self._q_dropout[GRF_Z] = self.cfg.q_grf_dropout_scale
         self.reset()
@@ -110,24 +109,21 @@ class HybridEstimator:
     def reset(self) -> None:
         """Forget everything learnt while stepping, the online body mass included."""
         self.ukf.reset()
-        self.lstm.fixed_mass_kg = self._given_mass_kg
         self.lstm.reset()
         self._last_stamp: Optional[float] = None
 
     @property
     def body_mass_kg(self) -> float:
-        """The body mass [kg] in use (given, or the UKF's online estimate)."""
+        """The body mass [kg] in use (given, or the online estimate that the UKF and the LSTM share)."""
         return self.ukf.mass.value
 
     @property
     def body_mass_source(self) -> str:
-        """'config', 'estimated' or 'prior' (see filters.estimators.BodyMassEstimator)."""
+        """'config', 'estimated' or 'prior' (see ankle_estimator.body_mass.BodyMassEstimator)."""
         return self.ukf.mass.source
 
     def step(self, m: Measurement) -> Estimate:
         """One hybrid step (see the module docstring)."""
-        if self.ukf.mass.source != 'prior':
-            self.lstm.fixed_mass_kg = self.ukf.mass.value
         try:
             lstm = self.lstm.step(m) if math.isfinite(m.stamp) else None
         except ValueError:
@@ -166,6 +162,5 @@ class HybridEstimator:
 
     @property
     def health(self) -> dict:
-        out = self.ukf.health
-        out['lstm_body_mass_kg'] = self.lstm.body_mass_kg
-        return out
+        """The UKF's counters and diagnostics (see FilterEstimator.health)."""
+        return self.ukf.health

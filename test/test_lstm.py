@@ -9,7 +9,7 @@ from ankle_estimator.contract import G
 from ankle_estimator.interface import Measurement
 from ankle_estimator.lstm import dataset as ds
 from ankle_estimator.lstm.features import CASE_GROUPS, FeatureMap, feature_names
-from ankle_estimator.lstm.infer import BodyMassTracker, LSTMEstimator, LSTMPredictor
+from ankle_estimator.lstm.infer import LSTMEstimator, LSTMPredictor
 from ankle_estimator.lstm.io import ModelError, default_model_path, load_model, save_model
 from ankle_estimator.lstm.model import AnkleLSTM
 from ankle_estimator.train import fit_case, parse_args, train_model
@@ -261,17 +261,19 @@ def test_bad_model_files_raise_model_error(tmp_path):
 
 # --- estimator ---------------------------------------------------------------------------------
 
-def test_body_mass_tracker_finds_the_mass_from_single_support():
+def test_estimator_finds_the_body_mass_online(tmp_path):
+    """Without a given mass the LSTM estimator learns it from the force sensor (see
+    test_body_mass.py for the estimator itself) and scales F_z with it."""
     trial = synthetic_trial(seconds=30.0, rate=200.0, mass=58.0)
-    tracker = BodyMassTracker(prior_kg=90.0)
-    assert tracker.update(0.0, None, 9.8) == 90.0 and tracker.update(0.0, np.nan, 9.8) == 90.0
+    est = LSTMEstimator(quick_model(tmp_path, epochs=1))
+    assert est.body_mass_source == 'prior'
     for i in range(trial.n):
-        tracker.update(trial.stamp[i], trial.grf_z[i], trial.acc_z[i])
-    assert tracker.mass_kg == pytest.approx(58.0, rel=0.02)
-    standing = tracker.mass_kg
-    for i in range(4000):           # both feet loaded, no swing (standing): the estimate holds
-        tracker.update(30.0 + i / 200, 0.5 * 58.0 * G, G)
-    assert tracker.mass_kg == pytest.approx(standing, rel=0.01)
+        e = est.step(measurement_at(trial, i))
+    assert est.body_mass_source == 'estimated'
+    assert est.body_mass_kg == pytest.approx(58.0, rel=0.02)
+    assert e.covariance[2, 2] == pytest.approx(est._var[2] * (est.body_mass_kg * G) ** 2)
+    est.reset()
+    assert est.body_mass_source == 'prior'
 
 
 def test_estimator_steps_the_lstm_at_the_model_rate(tmp_path):

@@ -25,12 +25,12 @@ positive definite covariance). Defined behaviour for bad input, all counted in :
 variances and a Q_t scale per step; that is how the hybrid LSTM-UKF builds on the UKF.
 """
 import math
+from statistics import NormalDist
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
-from scipy.stats import chi2
 
-from ankle_estimator.contract import G
+from ankle_estimator.body_mass import BodyMassEstimator
 from ankle_estimator.interface import Estimate, Measurement
 
 from .ekf import ExtendedKalmanFilter
@@ -39,56 +39,10 @@ from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, N_STATE, FilterConfig, Measu
                     ankle_torque)
 from .ukf import NumericalFailure, QScale, make_ukf
 
-class BodyMassEstimator:
-    """Body mass m [kg] from the force sensor and the accelerometer.
-
-    ``m*acc_z = F_inst + F_other`` with ``F_other >= 0``, so ``F_z/acc_z <= m``, with equality
-    whenever the instrumented leg is in single support (about 40 % of a walking stride, all of a
-    running stance). Over loaded samples the ratio therefore has a sharp cluster at m (single
-    support, spread only by sensor noise) and a tail below it (double support, loading and
-    unloading). The estimate is the centre of that cluster: the mode of a histogram of the
-    ratios of the last ``window`` loaded samples, refined by the median of the ratios within
-    ``+-2 kg`` of it. It needs single support: a recording of sit-to-stand only (both feet
-    loaded throughout) gives the instrumented leg's share, so set ``body_mass_kg`` there.
-    """
-
-    MIN_ACC = 0.5 * G      # loaded: the body is at least half supported [m/s^2]
-    MIN_FORCE_N = 150.0
-
-    def __init__(self, fixed_kg: Optional[float], prior_kg: float, window: int = 4000,
-                 min_samples: int = 400, every: int = 100):
-        self.fixed = fixed_kg
-        self.value = float(fixed_kg if fixed_kg is not None else prior_kg)
-        self.window, self.min_samples, self.every = window, min_samples, every
-        self._ratios = np.empty(window)
-        self._count = 0
-
-    @property
-    def source(self) -> str:
-        """'config' (given), 'estimated' (converged online) or 'prior' (not yet)."""
-        if self.fixed is not None:
-            return 'config'
-        return 'estimated' if self._count >= self.min_samples else 'prior'
-
-    def add(self, grf_z: float, acc_z: float) -> None:
-        """Use one pair of valid readings (force [N], specific force [m/s^2])."""
-        if self.fixed is not None or acc_z < self.MIN_ACC or grf_z < self.MIN_FORCE_N:
-            return
-        self._ratios[self._count % self.window] = grf_z / acc_z
-        self._count += 1
-        if self._count >= self.min_samples and self._count % self.every == 0:
-            self.value = self._cluster_centre(self._ratios[:min(self._count, self.window)], self.value)
-
-    @staticmethod
-    def _cluster_centre(ratios: np.ndarray, previous: float) -> float:
-        """Centre of the single-support cluster of ``ratios`` [kg] (``previous`` if none in 20-200 kg)."""
-        counts, edges = np.histogram(ratios, bins=np.arange(20.0, 200.5, 0.5))
-        if not counts.any():
-            return previous
-        smooth = np.convolve(counts, [1, 2, 3, 2, 1], mode='same')
-        mode = 0.5 * (edges[np.argmax(smooth)] + edges[np.argmax(smooth) + 1])
-        near = ratios[np.abs(ratios - mode) <= 2.0]
-        return float(np.median(near)) if near.size else mode
+def chi2_quantile_1dof(p: float) -> float:
+    """The p-quantile of chi^2 with 1 degree of freedom: (Phi^-1((1 + p) / 2))^2 (equal to
+    scipy.stats.chi2.ppf(p, 1) to ~1e-14 relative, without importing scipy.stats)."""
+    return NormalDist().inv_cdf(0.5 * (1.0 + p)) ** 2
 
 
 class FilterEstimator:
@@ -105,7 +59,8 @@ class FilterEstimator:
         self.model = ProcessModel(config)
         self.functions: Dict[str, MeasurementFunction] = dict(MEASUREMENTS)
         p = config.gate_probability
-        self.gate = float(chi2.ppf(p, 1)) if p < 1.0 else np.inf
+        self.gate = chi2_quantile_1dof(p) if p < 1.0 else np.inf
+        self.mass = BodyMassEstimator(config.body_mass_kg, config.prior_body_mass_kg)
         self._lo, self._hi = config.lower_upper()
         self.core = None
         self.reset()
@@ -136,7 +91,7 @@ class FilterEstimator:
     # --- protocol ----------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget everything (state, body mass, counters); the next step starts from the prior."""
-        self.mass = BodyMassEstimator(self.cfg.body_mass_kg, self.cfg.prior_body_mass_kg)
+        self.mass.reset()
         self.health_counts = {'steps': 0, 'resets': 0, 'time_backward': 0, 'time_gaps': 0,
                               'bad_stamps': 0, 'duplicate_stamps': 0, 'out_of_order': 0, 'bounded': 0}
         self._repairs_done = 0
@@ -232,7 +187,7 @@ class FilterEstimator:
             self._add_torque(add, torque, grf)
         if acc is not None:
             if grf is not None:
-                self.mass.add(grf, acc)
+                self.mass.add(grf, acc, m.stamp)
             mass, s = self.mass.value, cfg.load_share
             var = (cfg.load_share_std * mass * max(acc, 0.0)) ** 2 + (s * mass * cfg.acc_std) ** 2
             add('acc', 'acc_load', s * mass * acc, var)

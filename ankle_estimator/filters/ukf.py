@@ -32,7 +32,6 @@ import math
 from typing import Callable, Dict, Optional, Tuple, Union
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 ProcessFn = Callable[[np.ndarray, float], np.ndarray]                # f(X (N, n), dt) -> (N, n)
 TransitionFn = Callable[[float], Tuple[np.ndarray, np.ndarray]]      # dt -> (F, u): f(x) = F x + u
@@ -256,10 +255,13 @@ class FastUKF(_UKFBase):
 
 class FilterpyUKF(_UKFBase):
     """The same interface on filterpy's ``UnscentedKalmanFilter`` + ``MerweScaledSigmaPoints``
-    (sigma points for every prediction and update, per-sigma-point Python calls)."""
+    (sigma points for every prediction and update, per-sigma-point Python calls). filterpy is
+    imported here, not with the module: it imports scipy.stats, ~1 s of start-up that the
+    default backend does not need."""
 
     def __init__(self, n: int, fx: ProcessFn, Q_fn: NoiseFn, x0: np.ndarray, P0: np.ndarray,
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, transition=None):
+        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
         super().__init__(n, fx, Q_fn, alpha, beta, kappa)
         self.points = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
         self.kf = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=0.0, hx=None,

@@ -11,26 +11,28 @@ from pathlib import Path
 
 import numpy as np
 
+from ankle_estimator.body_mass import BodyMassEstimator
 from ankle_estimator.contract import G
 from ankle_estimator.interface import Estimate, Measurement
 
 from .io import LSTMModel, default_model_path, load_model
-from .model import LOGVAR_MAX, LOGVAR_MIN, OUTPUTS
+from .spec import LOGVAR_MAX, LOGVAR_MIN, OUTPUTS
 
 #: A stamp gap longer than this [s] (or any backward jump) restarts the LSTM from zero state.
 MAX_GAP_S = 0.5
 
 
 class NumpyLSTM:
-    """Stacked LSTM + dense head from an :class:`AnkleLSTM` state dict, one sample per step.
+    """Stacked LSTM + dense head from the weights of an :class:`AnkleLSTM` (numpy arrays by
+    state-dict name, :attr:`LSTMModel.weights`), one sample per step.
 
     Gates use sigmoid(x) = 0.5 + 0.5 tanh(x / 2): the i, f, o rows are pre-scaled by 0.5 so that
     one ``tanh`` serves all four gates of a layer; the biases ride as a last weight column on a
     constant 1 input. Computed in float64.
     """
 
-    def __init__(self, state_dict: dict, layers: int, hidden: int):
-        sd = {k: v.detach().cpu().double().numpy() for k, v in state_dict.items()}
+    def __init__(self, weights: dict, layers: int, hidden: int):
+        sd = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
         H = hidden
         # torch gate order i, f, g, o -> i, f, o, g (sigmoid gates first)
         order = np.r_[0:2 * H, 3 * H:4 * H, 2 * H:3 * H]
@@ -90,7 +92,7 @@ class NumpyLSTM:
 class LSTMPredictor:
     """Streaming LSTM on feature vectors: ``step(features) -> (mean, var)`` per output.
 
-    Outputs, in :data:`~ankle_estimator.lstm.model.OUTPUTS` order: theta [rad], theta_dot
+    Outputs, in :data:`~ankle_estimator.lstm.spec.OUTPUTS` order: theta [rad], theta_dot
     [rad/s], grf_z_bw [BW = F_z / (m g)], torque_bw [BW m]; variances in those units squared,
     times the sidecar's calibration factor ``var_calibration``: ``new_subject`` (default: a user
     the model never saw, whose constant ankle offset it cannot know) or ``seen_subject`` (a user
@@ -100,7 +102,7 @@ class LSTMPredictor:
     def __init__(self, model, var_calibration: str = 'new_subject'):
         self.model = model if isinstance(model, LSTMModel) else load_model(model)
         arch = self.model.meta['architecture']
-        self.net = NumpyLSTM(self.model.module.state_dict(), arch['layers'], arch['hidden'])
+        self.net = NumpyLSTM(self.model.weights, arch['layers'], arch['hidden'])
         self.feature_map = self.model.feature_map
         norm = self.model.output_normalization
         self._mu, self._sd = norm.mean, norm.std
@@ -129,51 +131,6 @@ class LSTMPredictor:
         return self.step(self.feature_map.from_measurement(m, body_mass_kg))
 
 
-class BodyMassTracker:
-    """Online body mass [kg] from the force sensor and the accelerometer, subject-independent.
-
-    ``acc_z`` is the body's vertical specific force, ``m acc_z = F_z + F_other`` with
-    ``F_other >= 0``, so ``F_z / acc_z <= m`` with equality in single support of the
-    instrumented leg (about half of its loaded samples in walking, all in running). The estimate
-    is the ``percentile``-th percentile of ``F_z / acc_z`` over the last ``window`` loaded samples
-    (F_z > 0.3 m g) of *stepping* (the foot was unloaded, F_z < 0.05 m g, within the last
-    ``stride_s``), refreshed every ``refresh`` samples; ``prior_kg`` until ``min_samples`` exist.
-    While seated or standing on both feet (no swing) it keeps its value. Call it at ~200 Hz
-    (window = 20 s of loaded samples at 200 Hz).
-    """
-
-    def __init__(self, prior_kg: float, window: int = 4000, refresh: int = 200,
-                 min_samples: int = 200, percentile: float = 80.0, stride_s: float = 3.0,
-                 bounds_kg=(30.0, 200.0)):
-        self.prior_kg, self.percentile, self.stride_s = prior_kg, percentile, stride_s
-        self.window, self.refresh, self.min_samples = window, refresh, min_samples
-        self.bounds_kg = bounds_kg
-        self._ratios = np.zeros(window)
-        self.reset()
-
-    def reset(self):
-        self.mass_kg = float(self.prior_kg)
-        self._count = 0
-        self._last_swing = -math.inf
-
-    def update(self, stamp: float, grf_z, acc_z) -> float:
-        """Fold in one sample (None or non-finite values are skipped); returns the mass [kg]."""
-        if grf_z is None or acc_z is None or not (math.isfinite(grf_z) and math.isfinite(acc_z)
-                                                  and 0.3 * G < acc_z < 5 * G):
-            return self.mass_kg
-        weight = self.mass_kg * G
-        if grf_z < 0.05 * weight:
-            self._last_swing = stamp
-        elif grf_z > 0.3 * weight and 0.0 <= stamp - self._last_swing < self.stride_s:
-            self._ratios[self._count % self.window] = grf_z / acc_z
-            self._count += 1
-            if self._count >= self.min_samples and self._count % self.refresh == 0:
-                recent = self._ratios[:min(self._count, self.window)]
-                self.mass_kg = float(np.clip(np.percentile(recent, self.percentile),
-                                             *self.bounds_kg))
-        return self.mass_kg
-
-
 class LSTMEstimator:
     """The LSTM alone as an :class:`~ankle_estimator.interface.Estimator`.
 
@@ -183,26 +140,29 @@ class LSTMEstimator:
     extrapolated linearly from the last two ticks. A backward stamp or a gap > 0.5 s restarts it.
 
     ``body_mass_kg``: the user's mass [kg] for the body-weight scaling of forces; None = estimate
-    it online (:class:`BodyMassTracker`, starting from the training cohort's mean mass).
+    it online (:class:`~ankle_estimator.body_mass.BodyMassEstimator`, fed with every sample's
+    force and specific force, starting from the training cohort's mean mass). ``mass``: use this
+    estimator instead (shared with, and fed by, its owner: the hybrid's UKF).
     Covariance: diagonal of the predicted variances (F_z's scaled to N^2), calibrated for
     ``var_calibration`` (see :class:`LSTMPredictor`).
     """
     name = 'lstm'
 
     def __init__(self, model=None, case: str = 'IV', body_mass_kg: float = None,
-                 var_calibration: str = 'new_subject'):
+                 var_calibration: str = 'new_subject', mass: BodyMassEstimator = None):
         if model is None:
             model = default_model_path(case)
         self.predictor = LSTMPredictor(model if isinstance(model, LSTMModel) else Path(model),
                                        var_calibration)
-        self.fixed_mass_kg = body_mass_kg
-        self.mass_tracker = BodyMassTracker(
-            self.predictor.model.meta['body_mass']['training_mean_kg'])
+        self._feeds_mass = mass is None
+        self.mass = mass if mass is not None else BodyMassEstimator(
+            body_mass_kg, self.predictor.model.meta['body_mass']['training_mean_kg'])
         self.reset()
 
     def reset(self):
         self.predictor.reset()
-        self.mass_tracker.reset()
+        if self._feeds_mass:
+            self.mass.reset()
         self._t0 = None
         self._tick = None
         self._tick_stamp = None
@@ -212,7 +172,12 @@ class LSTMEstimator:
     @property
     def body_mass_kg(self) -> float:
         """Mass [kg] used now for the BW scaling: the given one or the online estimate."""
-        return self.fixed_mass_kg if self.fixed_mass_kg is not None else self.mass_tracker.mass_kg
+        return self.mass.value
+
+    @property
+    def body_mass_source(self) -> str:
+        """'config', 'estimated' or 'prior' (see BodyMassEstimator)."""
+        return self.mass.source
 
     def _merge(self, m: Measurement) -> Measurement:
         """Fold ``m`` into the measurements pending since the last tick (newest value wins)."""
@@ -227,6 +192,9 @@ class LSTMEstimator:
     def step(self, m: Measurement) -> Estimate:
         if not math.isfinite(m.stamp):
             raise ValueError(f'measurement stamp {m.stamp} is not finite')
+        if self._feeds_mass and m.grf_z is not None and m.acc_z is not None \
+                and math.isfinite(m.grf_z) and math.isfinite(m.acc_z):
+            self.mass.add(float(m.grf_z), float(m.acc_z), m.stamp)
         rate = self.predictor.rate_hz
         if self._t0 is not None and not (self._tick_stamp - 0.5 / rate <= m.stamp
                                          <= self._tick_stamp + MAX_GAP_S):
@@ -243,7 +211,6 @@ class LSTMEstimator:
             return self._estimate(m.stamp)
         now = m if self._pending is None else self._merge(m)
         self._pending = None
-        self.mass_tracker.update(now.stamp, now.grf_z, now.acc_z)
         feats = self.predictor.feature_map.from_measurement(now, self.body_mass_kg)
         previous = self._mean
         for _ in range(tick - self._tick):       # a missed tick repeats the inputs (hold)

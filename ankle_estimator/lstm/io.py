@@ -1,7 +1,9 @@
 """Model files: weights-only safetensors ``NAME.safetensors`` plus a JSON sidecar ``NAME.json``.
 
 Nothing is ever unpickled. Any missing, corrupt or incompatible file raises :class:`ModelError`
-whose one-line message names the file and the problem.
+whose one-line message names the file and the problem. Loading does not import torch (the
+weights are read as numpy arrays, which is all streaming inference needs); the torch module is
+built on first use of :attr:`LSTMModel.module` (training, end-to-end fine-tuning).
 """
 import json
 import math
@@ -11,11 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
-from safetensors.torch import load_file, save_file
+from safetensors.numpy import load_file
 
 from .features import FeatureMap, Normalization, check_case, feature_names, value_names
-from .model import OUTPUTS, AnkleLSTM
+from .spec import OUTPUTS
 
 FORMAT = 'ankle_estimator.lstm/1'
 MODELS_DIR = Path(__file__).resolve().parent.parent / 'models'
@@ -56,10 +57,25 @@ def git_commit() -> str:
 
 @dataclass
 class LSTMModel:
-    """A loaded model: the torch module (eval mode), its sidecar and where it came from."""
-    module: AnkleLSTM
+    """A loaded model: its weights (numpy, by torch state-dict name), its sidecar and where it
+    came from."""
+    weights: dict
     meta: dict
     path: Path
+    _module: object = None
+
+    @property
+    def module(self):
+        """The torch :class:`~ankle_estimator.lstm.model.AnkleLSTM` (eval mode) with these
+        weights; built (and torch imported) on first use, then the same object."""
+        if self._module is None:
+            import torch
+            from .model import AnkleLSTM
+            module = AnkleLSTM(**self.meta['architecture'])
+            module.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in self.weights.items()},
+                                   strict=True)
+            self._module = module.eval()
+        return self._module
 
     @property
     def case(self) -> str:
@@ -90,8 +106,10 @@ class LSTMModel:
         return np.array([scales[kind][n] for n in OUTPUTS], dtype=float)
 
 
-def save_model(path, module: AnkleLSTM, meta: dict) -> Path:
-    """Write ``path``.safetensors (weights only) and its JSON sidecar; return the weights path."""
+def save_model(path, module, meta: dict) -> Path:
+    """Write ``path``.safetensors (weights only) of the torch ``module`` (an AnkleLSTM) and its
+    JSON sidecar; return the weights path."""
+    from safetensors.torch import save_file
     wpath, jpath = weights_path(path), sidecar_path(path)
     wpath.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(meta, format=FORMAT, architecture=module.arch)
@@ -159,13 +177,46 @@ def load_model(path) -> LSTMModel:
         tensors = load_file(str(wpath))
     except Exception as e:  # safetensors raises its own error types for any corrupt header/body
         raise ModelError(f'{wpath}: not a readable safetensors file: {e}') from None
-    try:
-        module = AnkleLSTM(**meta['architecture'])
-        module.load_state_dict(tensors, strict=True)
-    except (RuntimeError, TypeError, ValueError) as e:
-        problem = ' '.join(str(e).split())
-        raise ModelError(f'{wpath}: weights do not fit the architecture: {problem}') from None
-    if not all(torch.isfinite(t).all() for t in tensors.values()):
+    problem = _shape_problem(tensors, meta['architecture'])
+    if problem:
+        raise ModelError(f'{wpath}: weights do not fit the architecture: {problem}')
+    if not all(np.isfinite(t).all() for t in tensors.values()):
         raise ModelError(f'{wpath}: weights contain NaN or Inf')
-    module.eval()
-    return LSTMModel(module=module, meta=meta, path=wpath)
+    return LSTMModel(weights=tensors, meta=meta, path=wpath)
+
+
+#: The keyword arguments of AnkleLSTM, as the sidecar's architecture records them.
+ARCH_KEYS = {'n_inputs', 'n_outputs', 'hidden', 'layers', 'dropout'}
+
+
+def expected_shapes(arch: dict) -> dict:
+    """Shape of each weight of an AnkleLSTM with architecture ``arch`` (torch state-dict names)."""
+    n_in, hidden, layers, n_out = arch['n_inputs'], arch['hidden'], arch['layers'], arch['n_outputs']
+    shapes = {'head.weight': (2 * n_out, hidden), 'head.bias': (2 * n_out,)}
+    for layer in range(layers):
+        shapes[f'lstm.weight_ih_l{layer}'] = (4 * hidden, n_in if layer == 0 else hidden)
+        shapes[f'lstm.weight_hh_l{layer}'] = (4 * hidden, hidden)
+        shapes[f'lstm.bias_ih_l{layer}'] = shapes[f'lstm.bias_hh_l{layer}'] = (4 * hidden,)
+    return shapes
+
+
+def _shape_problem(tensors: dict, arch: dict) -> str:
+    """'' if ``tensors`` are exactly the weights of ``arch``, else what is wrong."""
+    unknown = sorted(set(arch) - ARCH_KEYS)
+    if unknown:
+        return f'unknown architecture key(s) {", ".join(unknown)}'
+    try:
+        shapes = expected_shapes(arch)
+    except (KeyError, TypeError) as e:
+        return f'architecture lacks {e}'
+    missing = sorted(set(shapes) - set(tensors))
+    unexpected = sorted(set(tensors) - set(shapes))
+    if missing or unexpected:
+        return (f'missing key(s) {", ".join(missing) or "none"}; '
+                f'unexpected key(s) {", ".join(unexpected) or "none"}')
+    for name, shape in shapes.items():
+        if tuple(tensors[name].shape) != shape:
+            return f'{name} has shape {tuple(tensors[name].shape)}, expected {shape}'
+        if tensors[name].dtype.kind != 'f':
+            return f'{name} has dtype {tensors[name].dtype}, expected floating point'
+    return ''

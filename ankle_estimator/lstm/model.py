@@ -7,13 +7,7 @@ scales. Strictly causal: ``nn.LSTM`` is run forward in time only.
 import torch
 from torch import nn
 
-#: Estimated outputs, their physical units before normalization.
-OUTPUTS = ('theta', 'theta_dot', 'grf_z_bw', 'torque_bw')
-OUTPUT_UNITS = {'theta': 'rad', 'theta_dot': 'rad/s', 'grf_z_bw': 'BW (F_z / (m g))',
-                'torque_bw': 'BW m (GRF moment about the ankle / (m g))'}
-
-#: Log-variance range [normalized units^2]: keeps exp() finite and the NLL bounded.
-LOGVAR_MIN, LOGVAR_MAX = -14.0, 4.0
+from .spec import LOGVAR_MAX, LOGVAR_MIN, OUTPUT_UNITS, OUTPUTS  # noqa: F401 (re-exported)
 
 
 class AnkleLSTM(nn.Module):

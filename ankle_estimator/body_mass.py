@@ -1,0 +1,74 @@
+"""Online body mass from the force sensor and the accelerometer, shared by every estimator that
+needs the user's weight (the filters' accelerometer load bound, the LSTM's body-weight scaling)."""
+import math
+from typing import Optional
+
+import numpy as np
+
+from ankle_estimator.contract import G
+
+
+class BodyMassEstimator:
+    """Body mass m [kg] from the force sensor and the accelerometer.
+
+    ``m*acc_z = F_inst + F_other`` with ``F_other >= 0``, so ``F_z/acc_z <= m``, with equality
+    whenever the instrumented leg is in single support (about 40 % of a walking stride, all of a
+    running stance). Over loaded samples the ratio therefore has a sharp cluster at m (single
+    support, spread only by sensor noise) and a tail below it (double support, loading and
+    unloading). The estimate is the centre of that cluster: the mode of a histogram of the
+    ratios of the last ``window`` loaded samples, refined by the median of the ratios within
+    ``+-2 kg`` of it. Only samples of *stepping* count (the instrumented foot was unloaded,
+    F_z < 5 % of the current weight estimate, within the last ``stride_s``): seated or standing
+    on both feet there is no single support, and the estimate keeps its value.
+    Feed it at the sensor rate (window = 20 s of loaded samples at 200 Hz).
+    """
+
+    MIN_ACC = 0.5 * G      # loaded: the body is at least half supported [m/s^2]
+    MIN_FORCE_N = 150.0
+    SWING_SHARE = 0.05     # foot unloaded: F_z below this share of the body weight [1]
+
+    def __init__(self, fixed_kg: Optional[float], prior_kg: float, window: int = 4000,
+                 min_samples: int = 400, every: int = 100, stride_s: float = 3.0):
+        self.fixed, self.prior_kg = fixed_kg, float(prior_kg)
+        self.window, self.min_samples, self.every = window, min_samples, every
+        self.stride_s = stride_s
+        self._ratios = np.empty(window)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the samples: back to the given mass, or to the prior."""
+        self.value = float(self.fixed if self.fixed is not None else self.prior_kg)
+        self._count = 0
+        self._last_swing = -math.inf
+
+    @property
+    def source(self) -> str:
+        """'config' (given), 'estimated' (converged online) or 'prior' (not yet)."""
+        if self.fixed is not None:
+            return 'config'
+        return 'estimated' if self._count >= self.min_samples else 'prior'
+
+    def add(self, grf_z: float, acc_z: float, stamp: float) -> None:
+        """Use one pair of valid readings (force [N], specific force [m/s^2]) taken at ``stamp`` [s]."""
+        if self.fixed is not None:
+            return
+        if grf_z < self.SWING_SHARE * self.value * G:
+            self._last_swing = stamp
+        if acc_z < self.MIN_ACC or grf_z < self.MIN_FORCE_N \
+                or not 0.0 <= stamp - self._last_swing < self.stride_s:
+            return
+        self._ratios[self._count % self.window] = grf_z / acc_z
+        self._count += 1
+        if self._count >= self.min_samples and self._count % self.every == 0:
+            self.value = self._cluster_centre(self._ratios[:min(self._count, self.window)], self.value)
+
+    @staticmethod
+    def _cluster_centre(ratios: np.ndarray, previous: float) -> float:
+        """Centre of the single-support cluster of ``ratios`` [kg] (``previous`` if none in 20-200 kg)."""
+        counts, edges = np.histogram(ratios, bins=np.arange(20.0, 200.5, 0.5))
+        if not counts.any():
+            return previous
+        smooth = np.convolve(counts, [1, 2, 3, 2, 1], mode='same')
+        mode = 0.5 * (edges[np.argmax(smooth)] + edges[np.argmax(smooth) + 1])
+        near = ratios[np.abs(ratios - mode) <= 2.0]
+        return float(np.median(near)) if near.size else mode

@@ -1,0 +1,59 @@
+"""The online body-mass estimator shared by the filters and the LSTM."""
+import numpy as np
+import pytest
+
+from ankle_estimator.body_mass import BodyMassEstimator
+from ankle_estimator.contract import G
+from ankle_sim.cohort import get_subject
+from ankle_sim.simulate import simulate_trial
+
+
+def feed(est, trial, t0=0.0):
+    for i in range(trial.n):
+        est.add(float(trial.grf_z[i]), float(trial.acc_z[i]), t0 + float(trial.stamp[i]))
+
+
+@pytest.fixture(scope='module')
+def walk():
+    return simulate_trial(get_subject(2), 'walk', 3.0, duration_s=20.0, seed=3)
+
+
+def test_walking_gives_the_mass_within_one_percent(walk):
+    est = BodyMassEstimator(None, prior_kg=90.0)
+    assert est.source == 'prior' and est.value == 90.0
+    feed(est, walk)
+    assert est.source == 'estimated'
+    assert est.value == pytest.approx(walk.body_mass_kg, rel=0.01)
+
+
+def test_standing_on_both_feet_keeps_the_estimate(walk):
+    """Without swing (both feet loaded, e.g. sit-to-stand) the ratio F_z / acc_z is only the
+    leg's share: it must not pull the estimate down."""
+    est = BodyMassEstimator(None, prior_kg=90.0)
+    feed(est, walk)
+    walking = est.value
+    for i in range(4000):
+        est.add(0.5 * walking * G, G, walk.stamp[-1] + 3.0 + i / 200)
+    assert est.value == walking
+    sitting = simulate_trial(get_subject(2), 'sit_to_stand', duration_s=20.0, seed=3)
+    fresh = BodyMassEstimator(None, prior_kg=90.0)
+    feed(fresh, sitting)
+    assert fresh.source == 'prior' and fresh.value == 90.0
+
+
+def test_given_mass_is_kept_and_reset_forgets(walk):
+    fixed = BodyMassEstimator(81.0, prior_kg=70.0)
+    feed(fixed, walk)
+    assert (fixed.value, fixed.source) == (81.0, 'config')
+    est = BodyMassEstimator(None, prior_kg=70.0)
+    feed(est, walk)
+    est.reset()
+    assert (est.value, est.source) == (70.0, 'prior')
+
+
+def test_absurd_ratios_are_ignored():
+    est = BodyMassEstimator(None, prior_kg=70.0, min_samples=10, every=10)
+    for i in range(50):
+        est.add(0.0, G, i * 0.005)                       # swing
+        est.add(5000.0, 0.6 * G, i * 0.005 + 0.001)     # ratio 850 kg: outside 20-200 kg
+    assert est.value == 70.0 and np.isfinite(est.value)
