@@ -118,8 +118,10 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     """Calibrate from a walk: ``measurements`` (one per IMU sample) with the reference
     ``truth_theta`` [rad] and ``truth_grf`` [N] at the same samples (NaN where unknown).
 
-    ``make_estimator(calibration)`` builds an uncalibrated (``None``) or calibrated estimator
-    with ``body_mass_kg`` and ``body_mass_source`` properties (the hybrid).
+    ``make_estimator(calibration)`` builds the estimator calibrated with ``calibration`` (the
+    hybrid), with ``body_mass_kg`` and ``body_mass_source`` properties. The offset is measured
+    on an estimator with the identity calibration, i.e. run as calibrated ones run (the hybrid
+    drops its population prior on the angle when calibrated).
     """
     truth_theta = np.asarray(truth_theta, dtype=float)
     truth_grf = np.asarray(truth_grf, dtype=float)
@@ -128,7 +130,7 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     if np.isfinite(truth_theta).sum() < 200 or np.isfinite(truth_grf).sum() < 200:
         raise CalibrationError(f'calibration walk {source or ""} has too little reference data '
                                '(needs /ankle/ground_truth and /grf/ground_truth)'.replace('  ', ' '))
-    base = make_estimator(None)
+    base = make_estimator(Calibration(source=str(source)))
     x, _ = _run(base, measurements)
     offset = float(np.nanmean(truth_theta - x[:, 0]))
     mass = float(base.body_mass_kg) if base.body_mass_source == 'estimated' else None

@@ -25,8 +25,12 @@ Per IMU sample ``t``:
    the state follows the pseudo-measurement rather than the last real reading.
 4. **Consistency**: the UKF's physical bounds and SPD covariance guards (see filters/).
 
+Without a calibration the UKF keeps the model-based UKF's weak pull of the angle toward the
+population's equilibrium angle (a new user's angle level is unknown to the LSTM as well).
 Per-user calibration (:mod:`ankle_estimator.calibration`) sets the constant angle offset, the
-body mass, and the variance scales from a calibration walk with a lab reference.
+body mass, and the variance scales from a calibration walk with a lab reference; the pull is
+then dropped, and the angle variance gets ``calibration_drift_std_rad**2`` for the offset's
+drift away from the calibration walk's speed and task (measured on validation subjects).
 """
 import math
 from dataclasses import dataclass, field, fields
@@ -53,6 +57,8 @@ class HybridConfig:
     theta_offset_rad: float = 0.0       # added to the LSTM angle (per-user calibration) [rad]
     min_variance_theta: float = 1e-6    # floor of the LSTM angle variance [rad^2]
     min_variance_grf_bw: float = 1e-6   # floor of the LSTM F_z variance [BW^2]
+    calibration_drift_std_rad: float = 0.009  # calibrated: drift of the angle offset away from
+    #                                           the calibration walk's speed and task [rad]
 
     @classmethod
     def from_dict(cls, values: dict) -> 'HybridConfig':
@@ -63,18 +69,20 @@ class HybridConfig:
         cfg = cls(**values)
         for f in fields(cls):
             value = float(getattr(cfg, f.name))
-            if not math.isfinite(value) or (f.name != 'theta_offset_rad' and value <= 0):
-                raise ValueError(f'hybrid parameter {f.name} must be finite'
-                                 f'{"" if f.name == "theta_offset_rad" else " and > 0"}, got {value!r}')
+            lowest = {'theta_offset_rad': -math.inf, 'calibration_drift_std_rad': 0.0}.get(f.name)
+            if not math.isfinite(value) or (value <= 0 if lowest is None else value < lowest):
+                need = ' and > 0' if lowest is None else (' and >= 0' if lowest == 0.0 else '')
+                raise ValueError(f'hybrid parameter {f.name} must be finite{need}, got {value!r}')
         return cfg
 
 
 def hybrid_filter_config(**overrides) -> FilterConfig:
-    """The UKF configuration the hybrid runs with: the model-based UKF's, except that the angle
-    needs no weak pull toward an assumed equilibrium angle (the LSTM angle anchors it)."""
-    values = {'theta_prior_density': math.inf}
-    values.update(overrides)
-    return FilterConfig.from_dict(values)
+    """The UKF configuration the hybrid runs with: the model-based UKF's. Its weak pull of the
+    angle toward the population's equilibrium angle stays: for a new user the LSTM's angle
+    level is a guess about as wrong as the population mean (measured on validation subjects,
+    docs/hybrid.md), and the blend of both beats either. A per-user calibration removes the
+    pull (the calibrated LSTM angle is the user's own)."""
+    return FilterConfig.from_dict(dict(overrides))
 
 
 class HybridEstimator:
@@ -93,6 +101,7 @@ class HybridEstimator:
         self.cfg = config or HybridConfig()
         self.calibration = calibration
         if calibration is not None:
+            fcfg.theta_prior_density = math.inf
             self.cfg.theta_offset_rad = calibration.theta_offset_rad
             if body_mass_kg is None and calibration.body_mass_kg is not None:
                 body_mass_kg = calibration.body_mass_kg
@@ -149,6 +158,7 @@ class HybridEstimator:
             grf_scale = cal.grf_dropout_var_scale if grf_missing else cal.grf_var_scale
             s = np.sqrt([cal.theta_var_scale, 1.0, grf_scale])
             estimate.covariance = estimate.covariance * np.outer(s, s)
+            estimate.covariance[0, 0] += self.cfg.calibration_drift_std_rad ** 2
         return estimate
 
     def _dt(self, stamp: float) -> float:

@@ -123,3 +123,23 @@ def test_with_dropouts_removes_force_in_windows(walk):
     missing = np.array([m.grf_z is None for m in dropped])
     assert missing.mean() == pytest.approx(1.0 / 7.0, abs=0.01)   # [3, 4) s of 7 s
     assert all(m.gyro_y is not None for m in dropped)
+
+
+def test_population_angle_prior_without_calibration_drift_variance_with_it(walk):
+    """Uncalibrated, the UKF's weak pull toward the population angle is fused; calibrated, it is
+    not (the calibrated LSTM angle is the user's own), and the angle variance holds the offset
+    drift term."""
+    _, ms = walk
+    est = HybridEstimator()
+    for m in ms[:400]:
+        est.step(m)
+    assert 'theta_prior' in est.health['nis']
+    cal = HybridEstimator(calibration=Calibration(theta_var_scale=1e-6),
+                          config=HybridConfig(calibration_drift_std_rad=0.02))
+    for m in ms[:400]:
+        e = cal.step(m)
+    assert 'theta_prior' not in cal.health['nis']
+    assert e.covariance[0, 0] >= 0.02 ** 2
+    with pytest.raises(ValueError, match='calibration_drift_std_rad'):
+        HybridConfig.from_dict({'calibration_drift_std_rad': -0.1})
+    assert HybridConfig.from_dict({'calibration_drift_std_rad': 0.0}).calibration_drift_std_rad == 0.0

@@ -1,0 +1,96 @@
+"""How two of the hybrid's defaults were chosen, on *validation* subjects (``make_cohort(seed=2000)``:
+neither the training cohort nor the test set of docs/results.md, ``seed=1000``).
+
+1. ``prior``: the uncalibrated hybrid with and without the UKF's weak pull of the angle toward
+   the population's equilibrium angle (``theta_prior_density``), beside ukf and lstm: 6 subjects x
+   30 s walks at 1-6 km/h, 200 Hz, force dropouts at 10-13 s and 22-25 s; NRMSE (%) after 3 s.
+2. ``drift``: the calibrated hybrid's residual angle offset away from its calibration walk (40 s at
+   3 km/h): 8 subjects x 15 s walks at 1-6 km/h; its RMS is ``calibration_drift_std_rad``;
+   the 95 % interval coverage with that value and without it.
+
+    .venv/bin/python bench/hybrid_validation.py [prior] [drift] [--backend python|native]
+"""
+import argparse
+import functools
+
+import numpy as np
+
+from ankle_estimator.calibration import calibrate
+from ankle_estimator.factory import make_estimator
+from ankle_estimator.filters.estimators import measurements_from_trial
+from ankle_sim.cohort import get_subject
+from ankle_sim.sensors import Faults
+from ankle_sim.simulate import simulate_trial
+
+SEED = 2000
+SPEEDS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+
+
+def scores(estimator, trial, warm_s):
+    """(angle NRMSE, offset-free NRMSE, F_z NRMSE sensor on, in dropout [%], mean angle error
+    [rad], angle 95 % coverage) of ``estimator`` on ``trial`` after ``warm_s``."""
+    out = [estimator.step(m) for m in measurements_from_trial(trial)]
+    warm, drop = trial.t > warm_s, ~trial.grf_published
+    err = (np.array([e.theta for e in out]) - trial.theta)[warm]
+    sd = np.sqrt([e.covariance[0, 0] for e in out])[warm]
+    f_err = np.array([e.grf_z for e in out]) - trial.grf_z_true
+    r_t, r_f = np.ptp(trial.theta[warm]), np.ptp(trial.grf_z_true[warm])
+
+    def nrmse(e, r):
+        return np.sqrt(np.mean(e ** 2)) / r * 100 if e.size else np.nan
+    return (nrmse(err, r_t), nrmse(err - err.mean(), r_t), nrmse(f_err[warm & ~drop], r_f),
+            nrmse(f_err[warm & drop], r_f), err.mean(), np.mean(np.abs(err) <= 1.96 * sd))
+
+
+def prior():
+    variants = {'ukf': ('ukf', {}), 'lstm': ('lstm', {}),
+                'hybrid, no angle prior': ('hybrid', {'theta_prior_density': np.inf}),
+                'hybrid (default, prior 0.005)': ('hybrid', {})}
+    rows = {k: {v: [] for v in SPEEDS} for k in variants}
+    for subject in range(6):
+        for speed in SPEEDS:
+            trial = simulate_trial(get_subject(subject, seed=SEED), 'walk', speed, 30.0, 200.0,
+                                   seed=11 + subject, faults=Faults(dropout_windows=[(10, 13), (22, 25)]))
+            for label, (name, over) in variants.items():
+                rows[label][speed].append(scores(make_estimator(name, **over), trial, 3.0))
+    print('| estimator | speed [km/h] | angle | angle offset-free | F_z sensor on | F_z in dropout |')
+    print('|---|---|---|---|---|---|')
+    for label, by_speed in rows.items():
+        for speed, r in by_speed.items():
+            m = np.mean(r, axis=0)
+            print(f'| {label} | {speed:.0f} | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} | {m[3]:.2f} |')
+
+
+def drift():
+    offsets, coverage = [], {0.0: [], 'default': []}
+    for subject in range(8):
+        subj = get_subject(subject, seed=SEED)
+        walk = simulate_trial(subj, 'walk', 3.0, 40.0, 200.0, seed=100 + subject)
+        cal = calibrate(lambda c: make_estimator('hybrid', calibration=c),
+                        measurements_from_trial(walk), walk.theta, walk.grf_z_true)
+        for speed in SPEEDS:
+            trial = simulate_trial(subj, 'walk', speed, 15.0, 200.0, seed=200 + subject + int(speed),
+                                   faults=Faults(dropout_windows=[(5, 6), (10, 11)]))
+            for key, over in ((0.0, {'calibration_drift_std_rad': 0.0}), ('default', {})):
+                s = scores(make_estimator('hybrid', calibration=cal, **over), trial, 2.0)
+                coverage[key].append(s[5])
+            offsets.append(s[4])
+    print(f'residual angle offset after calibration, RMS over {len(offsets)} walks: '
+          f'{np.sqrt(np.mean(np.square(offsets))):.4f} rad')
+    print(f'95 % coverage of the angle: {np.mean(coverage[0.0]):.3f} without the drift term, '
+          f'{np.mean(coverage["default"]):.3f} with the default')
+
+
+def main():
+    global make_estimator
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('parts', nargs='*', choices=['prior', 'drift'], default=['prior', 'drift'])
+    parser.add_argument('--backend', default='native', choices=['native', 'python'])
+    args = parser.parse_args()
+    make_estimator = functools.partial(make_estimator, backend=args.backend)
+    for part in args.parts:
+        {'prior': prior, 'drift': drift}[part]()
+
+
+if __name__ == '__main__':
+    main()
