@@ -16,7 +16,6 @@ exception out: an unexpected one is logged once per kind, counted, the estimator
 sample skipped; a non-finite estimate is never published (the estimator is reset instead).
 """
 import math
-import signal
 import sys
 import time
 from typing import Optional
@@ -25,7 +24,6 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 import yaml
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -38,7 +36,7 @@ from ankle_estimator.factory import make_estimator
 from ankle_estimator.markers import LegGeometry
 from ankle_estimator.node_params import (DEFAULTS, load_node_config, parameter_table,
                                          unknown_parameters)
-from ankle_estimator.ros_messages import one_line
+from ankle_estimator.ros_messages import init_ros, one_line
 from ankle_estimator.ros_convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
@@ -409,14 +407,9 @@ def main(argv=None) -> int:
     if problem:
         print(f'{NODE_NAME}: {problem}', file=sys.stderr)
         return 2
-    try:
-        rclpy.init(args=[NODE_NAME] + args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:   # noqa: BLE001 -- rcl's argument errors have no common base class
-        print(f'{NODE_NAME}: bad ROS arguments: {one_line(exc)}', file=sys.stderr)
+    stop = init_ros(NODE_NAME, args)
+    if stop is None:
         return 2
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     try:
         try:
             node = HybridNode()

@@ -98,19 +98,15 @@ def main(argv=None) -> int:
     args = parse_args(argv[:len(argv) - len(ros_args)])
 
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     from ankle_estimator.bagio import BagError, StreamWriter
-    from ankle_estimator.ros_messages import make_executor, one_line, use_large_dds_buffers
+    from ankle_estimator.ros_messages import init_ros, make_executor
 
     if Path(args.bag).exists():
         print(f'ankle_record: {args.bag}: exists already, not overwriting', file=sys.stderr)
         return 2
-    try:
-        use_large_dds_buffers()
-        rclpy.init(args=['ankle_record'] + ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as err:   # noqa: BLE001 - rcl's argument errors have no common base class
-        print(f'ankle_record: bad ROS arguments: {one_line(err)}', file=sys.stderr)
+    stop = init_ros('ankle_record', ros_args, large_dds_buffers=True)
+    if stop is None:
         return 2
     try:
         writer = StreamWriter(args.bag)
@@ -118,9 +114,6 @@ def main(argv=None) -> int:
         rclpy.try_shutdown()
         print(f'ankle_record: {err}', file=sys.stderr)
         return 2
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     try:
         node = recorder_class()(writer, args.namespace, not args.no_truth, args.topics)
         executor = make_executor(node)

@@ -1,11 +1,37 @@
-"""Small rclpy helpers shared by sim_node and ankle_record (message classes, executor, QoS,
-Fast DDS buffers)."""
+"""Small rclpy helpers shared by sim_node, hybrid_node and ankle_record (start-up with signal
+handling, message classes, executor, QoS, Fast DDS buffers)."""
 import importlib
 import os
+import signal
+import sys
 import tempfile
 from pathlib import Path
+from typing import List, Optional
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+
+def init_ros(prog: str, ros_args: List[str], large_dds_buffers: bool = False) -> Optional[list]:
+    """``rclpy.init`` for the console script ``prog`` with the ROS arguments ``ros_args``.
+
+    rclpy's own signal handlers are left out: SIGINT and SIGTERM append True to the returned
+    list instead, for the script's spin loop to stop on, so that it can shut down cleanly (and
+    exit 0). Bad ROS arguments print one line ``prog: bad ROS arguments: ...`` and return None.
+    ``large_dds_buffers``: see :func:`use_large_dds_buffers`.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    try:
+        if large_dds_buffers:
+            use_large_dds_buffers()
+        rclpy.init(args=[prog] + list(ros_args), signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as err:   # noqa: BLE001 - rcl's argument errors have no common base class
+        print(f'{prog}: bad ROS arguments: {one_line(err)}', file=sys.stderr)
+        return None
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    return stop
 
 
 def message_class(msgtype: str):

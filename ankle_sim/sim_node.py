@@ -13,7 +13,6 @@ use_large_dds_buffers`). ``use_sim_time`` drives the clock (and the timer) from 
 ``wait_for_subscribers`` holds the start until every topic has that many subscribers (then
 ``SETTLE_S`` more), so that a recorder started first gets sample 0.
 """
-import signal
 import sys
 from dataclasses import dataclass
 
@@ -285,19 +284,12 @@ def main(argv=None) -> int:
         print(f'sim_node: unexpected argument {ours[0]!r} (see --help)', file=sys.stderr)
         return 2
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
-    from ankle_estimator.ros_messages import make_executor, one_line, use_large_dds_buffers
+    from ankle_estimator.ros_messages import init_ros, make_executor
 
-    try:
-        use_large_dds_buffers()
-        rclpy.init(args=['sim_node'] + args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as err:   # noqa: BLE001 - rcl's argument errors have no common base class
-        print(f'sim_node: bad ROS arguments: {one_line(err)}', file=sys.stderr)
+    stop = init_ros('sim_node', args, large_dds_buffers=True)
+    if stop is None:
         return 2
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     try:
         try:
             node = sim_node_class()()
