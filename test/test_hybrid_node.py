@@ -371,10 +371,11 @@ def _statuses(diag, suffix):
 
 @pytest.mark.slow
 def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_dropout():
-    """sim_node (200 Hz walk, force sensor off from 5 to 7 s) -> hybrid_node (ukf) -> checker."""
+    """sim_node (200 Hz walk, force sensor off from 5 to 7 s) -> hybrid_node (the default hybrid)
+    -> checker."""
     domain = 70
     checker = Checker(domain)
-    node = _start_node(domain, '-p', 'estimator:=ukf', '-p', 'diagnostics_period_s:=0.5')
+    node = _start_node(domain, '-p', 'diagnostics_period_s:=0.5')
     sim = None
     try:
         for topic, kind in (('/imu', Imu), ('/ankle/ground_truth', JointState),
@@ -422,16 +423,19 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
     err = theta[settled] - theta_true[settled]
     theta_nrmse = np.sqrt(np.mean((err - err.mean()) ** 2)) / np.ptp(theta_true[settled])
     sensor_on = settled & ((t < 4.9) | (t > 7.3))
+    dropout = settled & (t > 5.1) & (t < 6.9)
     fz_nrmse = np.sqrt(np.mean((fz - fz_true)[sensor_on] ** 2)) / np.ptp(fz_true[settled])
-    assert theta_nrmse < 0.06, theta_nrmse           # ukf measured 0.017
-    assert fz_nrmse < 0.02, fz_nrmse                 # ukf measured 0.004
+    fz_dropout_nrmse = np.sqrt(np.mean((fz - fz_true)[dropout] ** 2)) / np.ptp(fz_true[settled])
+    assert theta_nrmse < 0.03, theta_nrmse                # measured 0.012
+    assert fz_nrmse < 0.012, fz_nrmse                     # measured 0.007
+    assert fz_dropout_nrmse < 0.06, fz_dropout_nrmse      # measured 0.019
     assert np.all(np.isfinite(theta)) and np.all(np.isfinite(fz))
     states = [_statuses(m, ': grf')[0] for m in d['/diagnostics']]
     assert 'timed out' in states and states[-1] == 'ok', states
     final = _statuses(d['/diagnostics'][-1], ': grf')[1]
     assert int(final['dropouts']) == 1
     summary = _statuses(d['/diagnostics'][-1], ': estimator')[1]
-    assert summary['estimator'] == 'ukf'
+    assert summary['estimator'] == 'hybrid'
     assert int(summary['estimates_published']) == int(summary['compute_total_count']) == len(est)
     assert float(summary['estimator.last_nis']) >= 0 and int(summary['filter_resets']) == 0
     assert 0 < float(summary['compute_total_p50_us']) <= float(summary['compute_total_p99_us'])
