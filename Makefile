@@ -8,7 +8,7 @@ STAMP   := $(VENV)/.setup-done
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt setup.py package.xml
+$(STAMP): requirements.txt setup.py package.xml $(wildcard native/*.c native/*.h)
 	test -x $(PY) || python3 -m venv $(VENV)
 	touch $(VENV)/COLCON_IGNORE
 	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements.txt

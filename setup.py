@@ -1,7 +1,7 @@
 """ament_python package ankle_estimator: estimators (ankle_estimator) and gait simulator (ankle_sim)."""
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = 'ankle_estimator'
 
@@ -17,7 +17,10 @@ setup(
     package_data={'ankle_estimator': ['models/*.safetensors', 'models/*.json']},
     include_package_data=True,
     install_requires=['setuptools'],
-    zip_safe=True,
+    # the C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator/native.py)
+    ext_modules=[Extension('ankle_estimator._native', sources=sorted(glob('native/*.c')),
+                           depends=glob('native/*.h'), extra_compile_args=['-O2'])],
+    zip_safe=False,
     maintainer='ankle_estimator maintainers',
     maintainer_email='maintainers@ankle-estimator.org',
     description='Ankle angle and GRF estimation for powered ankle-foot prostheses (hybrid LSTM-UKF).',

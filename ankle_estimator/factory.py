@@ -11,11 +11,12 @@ from ankle_estimator.interface import Estimator
 ESTIMATORS = ('hybrid', 'ukf', 'ekf', 'kf', 'lstm')
 INPUT_CASES = ('I', 'II', 'III', 'IV')
 FILTERS = ('ukf', 'ekf', 'kf')
+BACKENDS = ('native', 'python')
 
 
 def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] = None,
                    calibration=None, body_mass_kg: Optional[float] = None,
-                   **config) -> Estimator:
+                   backend: str = 'native', **config) -> Estimator:
     """A new estimator ``name`` (hybrid | ukf | ekf | kf | lstm).
 
     ``input_case``: the paper's sensor set I-IV (the LSTM's inputs); ``model_path``: LSTM model
@@ -24,12 +25,17 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
     :class:`~ankle_estimator.calibration.Calibration` (None = none); ``body_mass_kg``: the user's mass [kg] (None =
     estimate online); ``config``: estimator parameters -- for the filters the fields of
     :class:`~ankle_estimator.filters.model.FilterConfig`, for the hybrid those and the fields of
-    :class:`~ankle_estimator.hybrid.HybridConfig`; the lstm takes none.
+    :class:`~ankle_estimator.hybrid.HybridConfig`; the lstm takes none. ``backend``: 'native'
+    (default) runs the hybrid's and the ukf's step in C (:mod:`ankle_estimator.native`; the ukf
+    with ``ukf_backend='filterpy'`` stays Python), 'python' the reference classes; the other
+    estimators are Python either way.
     Raises ValueError with a one-line message: unknown name, case or parameter, a bad value, a
     missing or unusable model or calibration file (the message names the file).
     """
     if name not in ESTIMATORS:
         raise ValueError(f'unknown estimator {name!r}; allowed: {", ".join(ESTIMATORS)}')
+    if backend not in BACKENDS:
+        raise ValueError(f'unknown backend {backend!r}; allowed: {", ".join(BACKENDS)}')
     if input_case not in INPUT_CASES:
         raise ValueError(f'unknown input case {input_case!r}; allowed: {", ".join(INPUT_CASES)}')
     if calibration is not None and name != 'hybrid':
@@ -40,6 +46,9 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
     if name in FILTERS:
         if model_path is not None:
             raise ValueError(f'model_path is used by hybrid and lstm only, not by {name}')
+        if name == 'ukf' and backend == 'native' and config.get('ukf_backend', 'fast') == 'fast':
+            from ankle_estimator.native import NativeUKFEstimator
+            return NativeUKFEstimator(body_mass_kg=body_mass_kg, **config)
         from ankle_estimator.filters.estimators import make_estimator as make_filter
         return make_filter(name, body_mass_kg=body_mass_kg, **config)
     if name == 'lstm':
@@ -52,6 +61,9 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
     own = {f.name for f in fields(HybridConfig)}
     hybrid = HybridConfig.from_dict({k: v for k, v in config.items() if k in own})
     ukf = hybrid_filter_config(**{k: v for k, v in config.items() if k not in own})
+    if backend == 'native':
+        from ankle_estimator.native import NativeHybridEstimator
+        HybridEstimator = NativeHybridEstimator     # same constructor
     return _same_case(HybridEstimator(model=model_path, case=input_case, body_mass_kg=body_mass_kg,
                                       filter_config=ukf, config=hybrid, calibration=calibration),
                       input_case)
@@ -59,8 +71,10 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
 
 def _same_case(estimator, input_case: str):
     """``estimator`` if its LSTM model was trained for ``input_case``; else ValueError."""
-    lstm = getattr(estimator, 'lstm', estimator)
-    model = lstm.predictor.model
+    if hasattr(estimator, 'model'):                 # the native hybrid
+        model = estimator.model
+    else:
+        model = getattr(estimator, 'lstm', estimator).predictor.model
     if model.case != input_case:
         raise ValueError(f'{model.path}: the model is for input case {model.case}, not input case '
                          f'{input_case} (use a case-{input_case} model or input case {model.case})')

@@ -33,7 +33,7 @@ then dropped, and the angle variance gets ``calibration_drift_std_rad**2`` for t
 drift away from the calibration walk's speed and task (measured on validation subjects).
 """
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields, replace
 from typing import Optional
 
 import numpy as np
@@ -157,8 +157,9 @@ class HybridEstimator:
             cal = self.calibration
             grf_scale = cal.grf_dropout_var_scale if grf_missing else cal.grf_var_scale
             s = np.sqrt([cal.theta_var_scale, 1.0, grf_scale])
-            estimate.covariance = estimate.covariance * np.outer(s, s)
-            estimate.covariance[0, 0] += self.cfg.calibration_drift_std_rad ** 2
+            covariance = estimate.covariance * np.outer(s, s)
+            covariance[0, 0] += self.cfg.calibration_drift_std_rad ** 2
+            estimate = replace(estimate, covariance=covariance)   # the UKF's own stays unscaled
         return estimate
 
     def _dt(self, stamp: float) -> float:

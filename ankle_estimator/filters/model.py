@@ -201,7 +201,7 @@ def _is_number(value) -> bool:
 
 def _decay_integral(rate: float, dt: float) -> float:
     """int_0^dt exp(-rate*s) ds, exact also for rate == 0."""
-    return dt if rate == 0.0 else -np.expm1(-rate * dt) / rate
+    return dt if rate == 0.0 else -math.expm1(-rate * dt) / rate
 
 
 class ProcessModel:
@@ -246,7 +246,7 @@ class ProcessModel:
 
     def _transition(self, dt: float) -> tuple:
         a, c, d, cfg = self.a, self.c, self.d, self.cfg
-        ea, ec, ed = np.exp(-a * dt), np.exp(-c * dt), np.exp(-d * dt)
+        ea, ec, ed = math.exp(-a * dt), math.exp(-c * dt), math.exp(-d * dt)
         F = np.eye(N_STATE)
         F[THETA, THETA] = ea
         F[THETA, THETA_DOT] = (ec - ea) / (a - c)

@@ -1,0 +1,111 @@
+/* ankle_estimator.body_mass.BodyMassEstimator: the body mass from F_z / acc_z over loaded
+ * samples of stepping, the centre of the single-support cluster of those ratios. */
+#include <math.h>
+#include <stdlib.h>
+
+#include "native.h"
+
+/* The histogram of BodyMassEstimator._cluster_centre: bins [20, 20.5), ..., [199.5, 200] kg,
+ * smoothed by [1, 2, 3, 2, 1]; the median of the ratios within NEAR_KG of its peak. */
+#define HIST_LO_KG 20.0
+#define HIST_BINS_PER_KG 2.0
+#define HIST_BINS 360
+#define NEAR_KG 2.0
+
+void body_mass_reset(BodyMass *m)
+{
+    m->value = m->fixed ? m->fixed_kg : m->prior_kg;
+    m->count = 0;
+    m->last_swing = -INFINITY;
+}
+
+/* 'prior': not given and not yet converged (BodyMassEstimator.source). */
+int body_mass_is_prior(const BodyMass *m)
+{
+    return !m->fixed && m->count < m->min_samples;
+}
+
+/* np.histogram(ratios, np.arange(20.0, 200.5, 0.5)): bin i holds edges[i] <= r < edges[i+1],
+ * the last one also r == 200 (x - 20 is exact in this range, so the bin index is too).
+ * Returns the number of ratios counted. */
+static long histogram(const double *ratios, long n, long counts[HIST_BINS])
+{
+    long total = 0;
+    for (int i = 0; i < HIST_BINS; i++)
+        counts[i] = 0;
+    for (long k = 0; k < n; k++) {
+        double r = ratios[k];
+        if (!(r >= HIST_LO_KG && r <= HIST_LO_KG + HIST_BINS / HIST_BINS_PER_KG))
+            continue;
+        long bin = (long)floor((r - HIST_LO_KG) * HIST_BINS_PER_KG);
+        counts[bin < HIST_BINS ? bin : HIST_BINS - 1]++;
+        total++;
+    }
+    return total;
+}
+
+/* Index of the first maximum of np.convolve(counts, [1, 2, 3, 2, 1], mode='same'). */
+static int smoothed_peak(const long counts[HIST_BINS])
+{
+    static const long kernel[5] = {1, 2, 3, 2, 1};
+    int best = 0;
+    long best_value = -1;
+    for (int i = 0; i < HIST_BINS; i++) {
+        long s = 0;
+        for (int k = -2; k <= 2; k++)
+            if (i + k >= 0 && i + k < HIST_BINS)
+                s += kernel[k + 2] * counts[i + k];
+        if (s > best_value) {
+            best_value = s;
+            best = i;
+        }
+    }
+    return best;
+}
+
+static int compare_doubles(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* np.median of the ratios within NEAR_KG of `mode` (sorted in `scratch`), or `mode` if none. */
+static double median_near(const double *ratios, long n, double mode, double *scratch)
+{
+    long k = 0;
+    for (long i = 0; i < n; i++)
+        if (fabs(ratios[i] - mode) <= NEAR_KG)
+            scratch[k++] = ratios[i];
+    if (k == 0)
+        return mode;
+    qsort(scratch, (size_t)k, sizeof(double), compare_doubles);
+    return (k % 2) ? scratch[k / 2] : (scratch[k / 2 - 1] + scratch[k / 2]) / 2.0;
+}
+
+static double cluster_centre(const double *ratios, long n, double previous, double *scratch)
+{
+    long counts[HIST_BINS];
+    if (histogram(ratios, n, counts) == 0)
+        return previous;
+    int peak = smoothed_peak(counts);
+    double lower = HIST_LO_KG + peak / HIST_BINS_PER_KG;
+    double upper = HIST_LO_KG + (peak + 1) / HIST_BINS_PER_KG;
+    return median_near(ratios, n, 0.5 * (lower + upper), scratch);
+}
+
+/* BodyMassEstimator.add: one pair of valid readings (force [N], specific force [m/s^2]). */
+void body_mass_add(BodyMass *m, double grf_z, double acc_z, double stamp)
+{
+    if (m->fixed)
+        return;
+    if (grf_z < m->swing_share * m->value * m->g)
+        m->last_swing = stamp;
+    double since_swing = stamp - m->last_swing;
+    if (acc_z < m->min_acc || grf_z < m->min_force_n || !(0.0 <= since_swing && since_swing < m->stride_s))
+        return;
+    m->ratios[m->count % m->window] = grf_z / acc_z;
+    m->count++;
+    if (m->count >= m->min_samples && m->count % m->every == 0)
+        m->value = cluster_centre(m->ratios, m->count < m->window ? m->count : m->window, m->value,
+                                  m->scratch);
+}

@@ -1,0 +1,289 @@
+/* The hybrid's LSTM (ankle_estimator/lstm/infer.py and features.py): NumpyLSTM.step on the
+ * prepared weights, LSTMPredictor.step (mean and variance in physical units),
+ * FeatureMap.from_measurement (groups, normalization, clipping, missing flags) and
+ * LSTMEstimator.step (one LSTM step per model tick, measurements merged between ticks, linear
+ * extrapolation from the last two ticks, restart on a backward stamp or a long gap). The body
+ * mass is the caller's (the hybrid shares the UKF's). Two deliberate differences in arithmetic,
+ * both far below the 1e-9 the oracle test demands: the matrix-vector sums run in another
+ * order, and tanh is computed from exp (fast_tanh). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "native.h"
+
+/* ------------------------------------------------------------------ the network */
+
+static int layer_inputs(const Net *net, int layer)
+{
+    return (layer == 0 ? net->n_in : net->hidden) + net->hidden + 1;
+}
+
+/* Allocate the buffers of a Net whose sizes are set; 0, or -1 when out of memory. */
+int lstm_alloc(Net *net)
+{
+    int H = net->hidden;
+    for (int l = 0; l < net->layers; l++) {
+        int K = layer_inputs(net, l);
+        net->W[l] = calloc((size_t)(4 * H * K), sizeof(double));
+        net->xh[l] = calloc((size_t)K, sizeof(double));
+        net->cell[l] = calloc((size_t)H, sizeof(double));
+        if (!net->W[l] || !net->xh[l] || !net->cell[l])
+            return -1;
+        net->xh[l][K - 1] = 1.0;                /* the bias input */
+    }
+    net->head = calloc((size_t)(net->n_head * (H + 1)), sizeof(double));
+    net->z = calloc((size_t)(4 * H), sizeof(double));
+    net->out = calloc((size_t)net->n_head, sizeof(double));
+    return (net->head && net->z && net->out) ? 0 : -1;
+}
+
+void lstm_free(Net *net)
+{
+    for (int l = 0; l < net->layers; l++) {
+        free(net->W[l]);
+        free(net->xh[l]);
+        free(net->cell[l]);
+    }
+    free(net->head);
+    free(net->z);
+    free(net->out);
+    memset(net, 0, sizeof *net);
+}
+
+/* Weights are kept in panels of PANEL rows, column by column (W[r..r+PANEL) of column k side
+ * by side), so that matvec runs PANEL independent sums over contiguous memory, which the
+ * compiler turns into vector instructions; rows beyond the last full panel stay row-major. */
+#define PANEL 8
+
+/* Row-major W (rows x cols) into panel layout `out` (the same size). */
+void pack_panels(int rows, int cols, const double *W, double *out)
+{
+    int r = 0;
+    for (; r + PANEL <= rows; r += PANEL)
+        for (int k = 0; k < cols; k++)
+            for (int i = 0; i < PANEL; i++)
+                out[r * cols + k * PANEL + i] = W[(r + i) * cols + k];
+    for (; r < rows; r++)
+        memcpy(out + r * cols, W + r * cols, sizeof(double) * (size_t)cols);
+}
+
+/* y = W x, W (rows x cols) in panel layout. */
+static void matvec(int rows, int cols, const double *W, const double *x, double *y)
+{
+    int r = 0;
+    for (; r + PANEL <= rows; r += PANEL) {
+        const double *w = W + r * cols;
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0, s7 = 0.0;
+        for (int k = 0; k < cols; k++, w += PANEL) {
+            double xk = x[k];
+            s0 += w[0] * xk;
+            s1 += w[1] * xk;
+            s2 += w[2] * xk;
+            s3 += w[3] * xk;
+            s4 += w[4] * xk;
+            s5 += w[5] * xk;
+            s6 += w[6] * xk;
+            s7 += w[7] * xk;
+        }
+        y[r] = s0;
+        y[r + 1] = s1;
+        y[r + 2] = s2;
+        y[r + 3] = s3;
+        y[r + 4] = s4;
+        y[r + 5] = s5;
+        y[r + 6] = s6;
+        y[r + 7] = s7;
+    }
+    for (; r < rows; r++)
+        y[r] = vec_dot(cols, W + r * cols, x);
+}
+
+/* tanh(x) = 1 - 2 / (1 + e^2x): one exp, about twice as fast as libm's tanh; absolute error
+ * below 4e-16 of numpy's tanh (relative error near 0 is larger; the LSTM adds these values,
+ * so the absolute error is what propagates). */
+static double fast_tanh(double x)
+{
+    return 1.0 - 2.0 / (1.0 + exp(2.0 * x));
+}
+
+/* NumpyLSTM.reset: zero (h, c). */
+static void net_reset(Net *net)
+{
+    for (int l = 0; l < net->layers; l++) {
+        memset(net->xh[l], 0, sizeof(double) * (size_t)(layer_inputs(net, l) - 1));
+        memset(net->cell[l], 0, sizeof(double) * (size_t)net->hidden);
+    }
+}
+
+/* NumpyLSTM.step: gates i, f, o = sigmoid = 0.5 + 0.5 tanh (rows pre-scaled by 0.5), g = tanh;
+ * c <- f c + i g, h <- o tanh(c); the head on [h_last, 1] into net->out. */
+static void net_step(Net *net, const double *features)
+{
+    int H = net->hidden;
+    double *z = net->z;
+    memcpy(net->xh[0], features, sizeof(double) * (size_t)net->n_in);
+    for (int l = 0; l < net->layers; l++) {
+        int K = layer_inputs(net, l);
+        double *c = net->cell[l], *h = net->xh[l] + (K - H - 1);
+        matvec(4 * H, K, net->W[l], net->xh[l], z);
+        for (int i = 0; i < 4 * H; i++)
+            z[i] = fast_tanh(z[i]);
+        for (int i = 0; i < 3 * H; i++)
+            z[i] = z[i] * 0.5 + 0.5;
+        for (int j = 0; j < H; j++) {
+            c[j] = c[j] * z[H + j] + z[j] * z[3 * H + j];
+            h[j] = z[2 * H + j] * fast_tanh(c[j]);
+        }
+        if (l + 1 < net->layers)
+            memcpy(net->xh[l + 1], h, sizeof(double) * (size_t)H);
+    }
+    int K = layer_inputs(net, net->layers - 1);
+    matvec(net->n_head, H + 1, net->head, net->xh[net->layers - 1] + (K - H - 1), net->out);
+}
+
+/* LSTMPredictor.step: mean = out * sd + mu, var = exp(clip(log-variance)) * var_factor. */
+static void predictor_step(Lstm *l, const double *features)
+{
+    int n = l->n_out;
+    net_step(&l->net, features);
+    for (int i = 0; i < n; i++) {
+        double logvar = l->net.out[n + i];
+        logvar = logvar > l->logvar_max ? l->logvar_max : logvar;
+        logvar = logvar < l->logvar_min ? l->logvar_min : logvar;
+        l->mean[i] = l->net.out[i] * l->sd[i] + l->mu[i];
+        l->var[i] = exp(logvar) * l->var_factor[i];
+    }
+}
+
+/* ------------------------------------------------------------------ features */
+
+/* features.measurement_groups for one group: its raw values into v; 0 if missing (absent,
+ * not finite or, for EMG, not emg_size values). */
+static int group_values(const Features *ft, const Reading *r, int group, double inv_weight, double *v)
+{
+    int size = 0;
+    switch (group) {
+    case G_IMU:
+        if (!(r->gyro.has && r->acc.has))
+            return 0;
+        v[size++] = r->gyro.v;
+        v[size++] = r->acc.v / ft->g;
+        break;
+    case G_EMG:
+        if (r->emg_state != EMG_VALUES)
+            return 0;
+        for (; size < ft->emg_size; size++)
+            v[size] = r->emg[size];
+        break;
+    case G_GRF:
+        if (!r->grf_z.has)
+            return 0;
+        v[size++] = r->grf_z.v * inv_weight;
+        v[size++] = (r->grf_x.has ? r->grf_x.v : 0.0) * inv_weight;
+        v[size++] = (r->torque.has ? r->torque.v : 0.0) * inv_weight;
+        break;
+    default:
+        if (!r->knee.has)
+            return 0;
+        v[size++] = r->knee.v;
+    }
+    double sum = 0.0;                           /* NaN and Inf propagate through the sum */
+    for (int i = 0; i < size; i++)
+        sum += v[i];
+    return isfinite(sum) ? size : 0;
+}
+
+/* FeatureMap.from_measurement: normalized, clipped values (0 where missing), then one missing
+ * flag per group, into ft->x. */
+static void make_features(Features *ft, const Reading *r, double body_mass_kg)
+{
+    double inv_weight = 1.0 / (body_mass_kg * ft->g), v[FEATURES_MAX];
+    for (int j = 0; j < ft->n_groups; j++) {
+        int start = ft->start[j], present = group_values(ft, r, ft->group[j], inv_weight, v);
+        ft->x[ft->n_values + j] = present ? 0.0 : 1.0;
+        for (int k = 0; k < ft->size[j]; k++) {
+            int i = start + k;
+            double z = present ? (v[k] - ft->mean[i]) * ft->inv_std[i] : 0.0;
+            z = z > ft->clip ? ft->clip : z;
+            ft->x[i] = z < -ft->clip ? -ft->clip : z;
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ LSTMEstimator */
+
+void lstm_reset(Lstm *l)
+{
+    net_reset(&l->net);
+    l->started = 0;
+    l->has_pending = 0;
+    l->has_mean = 0;
+}
+
+/* LSTMEstimator._merge: the newest value of each field wins. */
+static void merge(Reading *pending, const Reading *r)
+{
+    Opt *to[] = {&pending->gyro, &pending->acc, &pending->grf_z, &pending->grf_x, &pending->torque,
+                 &pending->knee};
+    const Opt *from[] = {&r->gyro, &r->acc, &r->grf_z, &r->grf_x, &r->torque, &r->knee};
+    for (int i = 0; i < 6; i++)
+        if (from[i]->has)
+            *to[i] = *from[i];
+    if (r->emg_state != EMG_ABSENT) {
+        pending->emg_state = r->emg_state;
+        memcpy(pending->emg, r->emg, sizeof r->emg);
+    }
+}
+
+/* LSTMEstimator._estimate: extrapolated from the last tick, F_z >= 0 in newtons. */
+static void lstm_estimate(const Lstm *l, double stamp, double body_mass_kg, LstmEstimate *out)
+{
+    double since = stamp - l->tick_stamp;
+    double theta = l->mean[l->out_theta] + l->slope[l->out_theta] * since;
+    double grf_bw = l->mean[l->out_grf] + l->slope[l->out_grf] * since;
+    out->weight = body_mass_kg * l->features.g;
+    out->theta = theta;
+    out->grf_z = (0.0 > grf_bw ? 0.0 : grf_bw) * out->weight;
+    out->var_theta = l->var[l->out_theta];
+    out->var_grf = l->var[l->out_grf] * (out->weight * out->weight);
+}
+
+/* One LSTMEstimator step at a finite `stamp` with the values of `r`. */
+void lstm_step(Lstm *l, double stamp, const Reading *r, double body_mass_kg, LstmEstimate *out)
+{
+    double rate = l->rate_hz, previous[OUTPUTS_MAX];
+    if (l->started && !(l->tick_stamp - 0.5 / rate <= stamp && stamp <= l->tick_stamp + l->max_gap_s)) {
+        net_reset(&l->net);
+        l->started = 0;
+    }
+    if (!l->started) {
+        l->started = 1;
+        l->t0 = stamp;
+        l->tick = -1.0;
+        l->has_pending = 0;
+    }
+    double tick = nearbyint((stamp - l->t0) * rate);   /* Python round(): half to even */
+    if (tick <= l->tick) {                              /* same model tick: merge, extrapolate */
+        if (!l->has_pending) {
+            memset(&l->pending, 0, sizeof l->pending);
+            l->has_pending = 1;
+        }
+        merge(&l->pending, r);
+        lstm_estimate(l, stamp, body_mass_kg, out);
+        return;
+    }
+    if (l->has_pending)
+        merge(&l->pending, r);
+    make_features(&l->features, l->has_pending ? &l->pending : r, body_mass_kg);
+    l->has_pending = 0;
+    memcpy(previous, l->mean, sizeof previous);
+    for (double k = l->tick; k < tick; k++)             /* a missed tick repeats the inputs */
+        predictor_step(l, l->features.x);
+    for (int i = 0; i < l->n_out; i++)
+        l->slope[i] = (!l->has_mean || tick - l->tick > 1) ? 0.0 : (l->mean[i] - previous[i]) * rate;
+    l->has_mean = 1;
+    l->tick = tick;
+    l->tick_stamp = stamp;
+    lstm_estimate(l, stamp, body_mass_kg, out);
+}
