@@ -7,7 +7,10 @@ ground truth, separate processes), and check from this process:
 
 * every IMU sample has its estimate: the /imu stamps this process received, and the count
   sim_node published, against the /ankle/estimate stamps;
-* latency: from a sample's header stamp to the receipt of its estimate here (p50/p99/max);
+* latency: from a sample's header stamp to the receipt of its estimate here (p50/p99/max),
+  split into the upstream part (stamp to the receipt of the IMU sample itself here: sim_node's
+  publishing delay and the transport) and what the estimator node adds (receipt of the IMU
+  sample to receipt of its estimate, both on this process's clock);
 * compute per sample (estimator step; p50/p99/max over the run) as the node reports it on
   /diagnostics, and, for hybrid_node, its whole per-sample processing and its own
   stamp-to-publish latency;
@@ -33,6 +36,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from report import write_section
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -104,6 +109,7 @@ class Checker:
         import rclpy
         self.node = rclpy.create_node('bench_checker', context=context)
         self.imu, self.estimates, self.truth, self.diagnostics = [], [], {}, []
+        self.imu_receipt = {}            # IMU stamp -> receipt here [ns]
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(Imu, '/imu', self._on_imu, qos_profile_sensor_data, raw=True)
         self.node.create_subscription(JointState, '/ankle/estimate', self._on_estimate, reliable,
@@ -121,7 +127,9 @@ class Checker:
                                           qos_profile_sensor_data, raw=True)
 
     def _on_imu(self, data):
-        self.imu.append(stamp_ns(data))
+        stamp = stamp_ns(data)
+        self.imu.append(stamp)
+        self.imu_receipt[stamp] = time.time_ns()
 
     def _on_estimate(self, data):
         self.estimates.append((stamp_ns(data), time.time_ns(), joint_position(data)))
@@ -163,6 +171,8 @@ def run_variant(name: str, args, domain: int) -> dict:
     node_log = open(Path(logs.name) / 'node.log', 'w+')
     sim_log = open(Path(logs.name) / 'sim.log', 'w+')
     command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}'] if name != 'naive' else [])
+    rt = ['chrt', '--fifo', str(args.realtime_priority)] if args.realtime_priority else []
+    command = rt + command
     node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT)
     try:
         while checker.node.count_publishers('/ankle/estimate') == 0 or \
@@ -173,7 +183,7 @@ def run_variant(name: str, args, domain: int) -> dict:
             executor.spin_once(timeout_sec=0.05)
         startup_s = time.monotonic() - started
         sim = subprocess.Popen(
-            [str(BIN / 'sim_node'), '--ros-args', '-p', f'rate_hz:={args.rate}',
+            rt + [str(BIN / 'sim_node'), '--ros-args', '-p', f'rate_hz:={args.rate}',
              '-p', f'duration_s:={args.duration}', '-p', 'wait_for_subscribers:=1',
              '-p', f'seed:={args.seed}', '-p', f'speed_kmh:={args.speed}',
              '-p', f'publish_truth:={str(args.with_truth).lower()}'],
@@ -211,20 +221,29 @@ def run_variant(name: str, args, domain: int) -> dict:
         checker.node.destroy_node()
         rclpy.shutdown(context=context)
     published = int(round(args.duration * args.rate))
+    sim_late = 'n/a'
     for line in sim_text.splitlines():
         if 'published' in line and 'samples' in line:
             published = int(line.split('published')[1].split()[0])
+            sim_late = line.split('samples;')[-1].strip()
     est_stamps = {s for s, _, _ in checker.estimates}
     latency_ms = np.array([(r - s) / 1e6 for s, r, _ in checker.estimates])
+    imu_ms = np.array([(r - s) / 1e6 for s, r in checker.imu_receipt.items()])
+    added_ms = np.array([(r - checker.imu_receipt[s]) / 1e6 for s, r, _ in checker.estimates
+                         if s in checker.imu_receipt])
     err = [th - checker.truth[s] for s, _, th in checker.estimates if s in checker.truth]
     diag = checker.latest_values()
     wall = t1 - t0
     return {
-        'variant': name, 'startup_s': startup_s, 'published': published,
+        'variant': name, 'startup_s': startup_s, 'published': published, 'sim_late': sim_late,
         'imu_received': len(checker.imu), 'estimates': len(checker.estimates),
         'missing': len(set(checker.imu) - est_stamps),
         'latency_p50_ms': np.percentile(latency_ms, 50),
         'latency_p99_ms': np.percentile(latency_ms, 99), 'latency_max_ms': latency_ms.max(),
+        'imu_p50_ms': np.percentile(imu_ms, 50), 'imu_p99_ms': np.percentile(imu_ms, 99),
+        'imu_max_ms': imu_ms.max(),
+        'added_p50_ms': np.percentile(added_ms, 50), 'added_p99_ms': np.percentile(added_ms, 99),
+        'added_max_ms': added_ms.max(),
         'compute_p50_us': diag.get('compute_total_p50_us', 'n/a'),
         'compute_p99_us': diag.get('compute_total_p99_us', 'n/a'),
         'compute_max_us': diag.get('compute_total_max_us', 'n/a'),
@@ -241,7 +260,19 @@ def run_variant(name: str, args, domain: int) -> dict:
     }
 
 
-def table(results, args, load) -> str:
+def scheduler_stalls(seconds: float = 5.0, sleep_s: float = 0.0005) -> np.ndarray:
+    """Gaps [ms] between the wake-ups of a plain ``time.sleep(sleep_s)`` loop, no ROS: how long
+    this machine leaves a waiting process unscheduled, the floor under any latency figure."""
+    wake = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        time.sleep(sleep_s)
+        wake.append(time.monotonic())
+    return np.diff(wake) * 1e3
+
+
+def table(results, args, load, stalls) -> str:
+    p99, p999 = np.percentile(stalls, [99, 99.9])
     lines = [
         SECTION, '',
         f'`bench/bench_node.py --duration {args.duration:g} --rate {args.rate:g} --input-case '
@@ -249,7 +280,11 @@ def table(results, args, load) -> str:
         f'machine (load average before the run {load[0]:.2f}; other work shares the cores). '
         'Each variant runs beside sim_node (separate processes; the four sensor topics of the '
         f'contract{" and the ground truth" if args.with_truth else ""} at the rate), one after '
-        'the other, measured by a checker process.', '',
+        'the other, measured by a checker process.'
+        + (f' sim_node and the estimator node ran under `chrt --fifo {args.realtime_priority}`.'
+           if args.realtime_priority else '')
+        + f' The machine itself, before the run: a plain 0.5 ms sleep loop (no ROS) woke after '
+        f'gaps of p99 {p99:.2f} ms, p99.9 {p999:.1f} ms, max {stalls.max():.1f} ms.', '',
         '| | target | ' + ' | '.join(DESCRIPTION[r['variant']] for r in results) + ' |',
         '|---|---|' + '---|' * len(results),
     ]
@@ -258,6 +293,7 @@ def table(results, args, load) -> str:
                'stamp to receipt of the estimate p50 / p99 / max [ms]': 'p99 <= 2'}
     rows = [
         ('IMU samples published by sim_node', 'published', '{}'),
+        ('sim_node: timer ticks that came late', 'sim_late', '{}'),
         ('IMU samples received by the checker', 'imu_received', '{}'),
         ('estimates received', 'estimates', '{}'),
         ('IMU samples without an estimate', 'missing', '{}'),
@@ -269,6 +305,10 @@ def table(results, args, load) -> str:
         ('stamp to publish in the node p99 [us]', 'node_latency_p99_us', '{}'),
         ('stamp to receipt of the estimate p50 / p99 / max [ms]',
          ('latency_p50_ms', 'latency_p99_ms', 'latency_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
+        ('of which upstream: stamp to receipt of the IMU sample itself p50 / p99 / max [ms]',
+         ('imu_p50_ms', 'imu_p99_ms', 'imu_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
+        ('of which the estimator node: IMU receipt to estimate receipt p50 / p99 / max [ms]',
+         ('added_p50_ms', 'added_p99_ms', 'added_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
         ('CPU estimator node [% of a core]', 'cpu_node', '{:.0f}'),
         ('CPU sim_node [% of a core]', 'cpu_sim', '{:.0f}'),
         ('CPU checker [% of a core]', 'cpu_checker', '{:.0f}'),
@@ -291,22 +331,6 @@ def table(results, args, load) -> str:
     return '\n'.join(lines)
 
 
-def write_section(path: Path, section: str) -> None:
-    """Put ``section`` (starting with SECTION) into the Markdown file ``path``: in place of
-    an existing section of that title (up to the next ``## `` heading), else at the end."""
-    lines = path.read_text().splitlines() if path.exists() else []
-    start = next((i for i, ln in enumerate(lines) if ln.startswith(SECTION)), None)
-    if start is None:
-        lines += [''] if lines else []
-        start = end = len(lines)
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith('## ')),
-                   len(lines))
-    new = lines[:start] + section.rstrip('\n').splitlines() + [''] + lines[end:]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text('\n'.join(new).rstrip('\n') + '\n')
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--duration', type=float, default=60.0, help='seconds per variant')
@@ -318,17 +342,21 @@ def main() -> int:
     parser.add_argument('--with-truth', action='store_true',
                         help='also publish and check the ground truth (angle RMSE)')
     parser.add_argument('--out', type=Path, default=ROOT / 'docs' / 'performance.md')
+    parser.add_argument('--realtime-priority', type=int, default=0, metavar='N',
+                        help='run sim_node and the estimator node under `chrt --fifo N` '
+                             '(SCHED_FIFO, needs root or CAP_SYS_NICE); 0 = normal scheduling')
     args = parser.parse_args()
     names = args.variants.split(',')
     unknown = [n for n in names if n not in VARIANTS]
     if unknown:
         parser.error(f'unknown variant(s) {", ".join(unknown)}; allowed: {", ".join(VARIANTS)}')
     load = os.getloadavg()
+    stalls = scheduler_stalls()
     results = []
     for i, name in enumerate(names):
         print(f'{name}: {args.duration:g} s at {args.rate:g} Hz ...', flush=True)
         results.append(run_variant(name, args, DOMAIN_BASE + i))
-    text = table(results, args, load)
+    text = table(results, args, load, stalls)
     write_section(args.out, text)
     print(text)
     return 0

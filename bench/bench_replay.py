@@ -7,7 +7,7 @@ hybrid). Then, in this process, where the time goes: reading the bag, the node's
 (assembler) alone with a do-nothing estimator, the estimator steps, and writing.
 
     .venv/bin/python bench/bench_replay.py [--estimators ...] [--duration 300] [--repeat 3]
-                                           [--out docs/performance_replay.md]
+                                           [--out docs/performance.md]
 
 The machine's load matters (2 cores shared): the report states the load average at the start.
 """
@@ -22,6 +22,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from report import write_section
 
 from ankle_estimator.bagio import write_trial_bag
 from ankle_estimator.estimate_bag import write_estimate_bag
@@ -107,7 +109,7 @@ def main(argv=None) -> int:
     p.add_argument('--estimators', nargs='+', default=list(ESTIMATORS), choices=ESTIMATORS)
     p.add_argument('--duration', type=float, default=300.0, help='bag length [s]')
     p.add_argument('--repeat', type=int, default=3)
-    p.add_argument('--out', help='also write the Markdown report here')
+    p.add_argument('--out', help="also write the report as this Markdown file's '## Replay' section")
     args = p.parse_args(argv)
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
@@ -151,14 +153,14 @@ def main(argv=None) -> int:
         'estimator (model files); pipeline = the node\'s per-message processing (sync '
         'assembler, waiting rule, resets) with a do-nothing estimator; steps = the estimator\'s '
         'own steps; write = packing and writing the output bag.', '',
-        'Reproduce: `.venv/bin/python bench/bench_replay.py --out docs/performance_replay.md`',
+        'Reproduce: `.venv/bin/python bench/bench_replay.py --out docs/performance.md`',
         '',
         '| estimator | wall [s] | speed-up | CPU [s] | read | load | pipeline | steps | write '
         '| note |',
         '|---|---|---|---|---|---|---|---|---|---|', *rows, '', verdict, ''])
     print(report)
     if args.out:
-        Path(args.out).write_text(report)
+        write_section(Path(args.out), report)
     return 0
 
 
