@@ -28,7 +28,7 @@ class BodyMassEstimator:
     SWING_SHARE = 0.05     # foot unloaded: F_z below this share of the body weight [1]
 
     def __init__(self, fixed_kg: Optional[float], prior_kg: float, window: int = 4000,
-                 min_samples: int = 400, every: int = 100, stride_s: float = 3.0):
+                 min_samples: int = 200, every: int = 100, stride_s: float = 3.0):
         self.fixed, self.prior_kg = fixed_kg, float(prior_kg)
         self.window, self.min_samples, self.every = window, min_samples, every
         self.stride_s = stride_s
