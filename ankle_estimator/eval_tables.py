@@ -224,12 +224,17 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
             t.cells[(LABELS[r], col)] = cell
     out.append(('Force-sensor dropouts', t))
 
+    signals = (('grf_cov95', 'F_z'), ('ankle_cov95', 'theta'))
+    columns = [f'{name}, {TASK_LABELS[k]}' for _, name in signals for k in tasks] \
+        + [f'{name}, all tasks' for _, name in signals]
     t = Table('coverage_95', f'fraction of true values inside the 95 % interval of the '
-              f'estimate (all tasks, case {case_main}; ideal 0.95)', 'model',
-              ['F_z', 'theta'], rows, digits=3)
-    for metric, col in (('grf_cov95', 'F_z'), ('ankle_cov95', 'theta')):
-        for (r, _), cell in pivot(main, metric, label, lambda s: col, labels, [col]).items():
-            t.cells[(LABELS[r], col)] = cell
+              f'estimate, per task and over all (case {case_main}; ideal 0.95)', 'model',
+              columns, rows, digits=3)
+    for metric, name in signals:
+        cells = pivot(main, metric, label, lambda s: f'{name}, {TASK_LABELS[s["task"]]}', labels,
+                      t.columns)
+        cells.update(pivot(main, metric, label, lambda s: f'{name}, all tasks', labels, t.columns))
+        t.cells.update(relabel(cells))
     out.append(('Interval coverage', t))
 
     out += [('Relative improvement', t) for t in _improvement_tables(main, labels, speeds, tasks)]
