@@ -449,8 +449,11 @@ def tables_markdown(tables: list) -> str:
 
 
 def write_report(out: Path, scores: list, tables: list, phase: dict, trace, command: str,
-                 bags: list, seconds: float, main_case: str, test_set: str = '') -> dict:
-    """results.md, results/*.csv and img/results_*.png under ``out``; returns the paths."""
+                 bags: list, seconds: float, main_case: str, test_set: str = '',
+                 code: str = 'unknown') -> dict:
+    """results.md, results/*.csv and img/results_*.png under ``out``; returns the paths.
+    ``code``: the git commit the results were computed with (taken before any output is
+    written, so that rewriting tracked result files does not mark it dirty)."""
     from ankle_estimator.eval_plots import plot_gait_cycle, plot_speed_bars, plot_traces
     from ankle_estimator.eval_tables import write_scores_csv
 
@@ -488,7 +491,7 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
         'comparison. "LSTM+UKF calibrated" = the hybrid after the per-user calibration '
         '(`ankle_estimator.calibration`) on the subject\'s calibration walk, whose reference '
         'is the only ground truth any estimator sees.', '',
-        f'Code: git {_git_commit()}; models: the shipped defaults (`ankle_estimator/models/`).',
+        f'Code: git {code}; models: the shipped defaults (`ankle_estimator/models/`).',
         '', 'CSV of every table and of every trial: `results/`.', '',
         tables_markdown(tables), '## Plots', '']
     rel = lambda p: os.path.relpath(p, out)   # noqa: E731
@@ -541,7 +544,7 @@ def evaluate(args, command: str, spec=None) -> dict:
     from ankle_estimator.eval_tables import build_tables
     from ankle_estimator.eval_test_set import EvalSetSpec, describe, generate_test_set
 
-    start = time.perf_counter()
+    start, code = time.perf_counter(), _git_commit()
     paths, test_set = list(args.bags), ''
     if args.generate_test_set:
         spec = spec or EvalSetSpec()
@@ -570,7 +573,7 @@ def evaluate(args, command: str, spec=None) -> dict:
     out = Path(args.out)
     try:
         return write_report(out, scores, tables, merge_phase(results), trace, command, bags,
-                            time.perf_counter() - start, cases[0], test_set)
+                            time.perf_counter() - start, cases[0], test_set, code)
     except OSError as err:
         raise EvalError(f'{out}: cannot write the results ({_one_line(err)})') from None
 
