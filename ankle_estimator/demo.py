@@ -179,7 +179,8 @@ def main(argv=None) -> int:
         print(f'ankle_demo: error: {err}', file=sys.stderr)
         return 1
     print(f'\nrecorded {bag} ({n} IMU samples); scored after a 2 s warm-up, normalized RMSE in % of '
-          'the true range (uncalibrated: a new user)\n')
+          f'the true range (no calibration; subject {args.subject} of the paper cohort, whose other '
+          'trials the shipped LSTM was trained on: unseen subjects are in docs/results.md)\n')
     print('| estimator | estimates | ankle offset-free | ankle raw | GRF sensor on | GRF sensor off | GRF R² |')
     print('|---|---|---|---|---|---|---|')
     for label, count, th_off, th_raw, f_on, f_off, r2 in table:
