@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import math
 from typing import Any, Dict, Tuple
 
-from ankle_estimator.factory import ESTIMATORS
+from ankle_estimator.factory import BACKENDS, ESTIMATORS
 from ankle_estimator.sync import INPUT_CASES, SENSORS, SyncConfig, config_for_case
 
 ESTIMATOR_PREFIX = 'filter.'
@@ -29,6 +29,8 @@ class Param:
 
 PARAMETERS = (
     Param('estimator', 'hybrid', 'which estimator runs', choices=ESTIMATORS),
+    Param('backend', 'native', "native: the hybrid's and the ukf's step in C; python: the "
+          'reference classes (the same numbers, ~13x slower)', choices=BACKENDS),
     Param('input_case', 'IV', "sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, "
           'IV all (unused sensors are not subscribed)', choices=INPUT_CASES),
     Param('model_path', '', "LSTM model file; '' = the shipped default of the input case"),
@@ -73,6 +75,7 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class NodeConfig:
     estimator: str
+    backend: str
     input_case: str
     model_path: str           # '' = default
     calibration: str          # '' = none
@@ -90,7 +93,7 @@ class NodeConfig:
 
     def estimator_kwargs(self) -> Dict[str, Any]:
         """Arguments of :func:`ankle_estimator.factory.make_estimator` for this configuration."""
-        return dict(name=self.estimator, input_case=self.input_case,
+        return dict(name=self.estimator, backend=self.backend, input_case=self.input_case,
                     model_path=self.model_path or None, calibration=self.calibration or None,
                     body_mass_kg=self.body_mass_kg or None, **self.estimator_params)
 
@@ -139,7 +142,7 @@ def load_node_config(values: Dict[str, Any]) -> NodeConfig:
     estimator_params = {k[len(ESTIMATOR_PREFIX):]: val for k, val in values.items()
                         if k.startswith(ESTIMATOR_PREFIX)}
     return NodeConfig(
-        estimator=v['estimator'], input_case=v['input_case'], model_path=v['model_path'],
+        estimator=v['estimator'], backend=v['backend'], input_case=v['input_case'], model_path=v['model_path'],
         calibration=v['calibration'], body_mass_kg=v['body_mass_kg'],
         imu_timeout_s=v['imu_timeout_s'], sync=sync, max_wait_s=v['max_wait_s'],
         publish_markers=v['publish_markers'], marker_rate_hz=v['marker_rate_hz'],

@@ -5,6 +5,7 @@
 hybrid_node:
   ros__parameters:
     estimator: hybrid          # hybrid | ukf | ekf | kf | lstm
+    backend: native            # native (C step of hybrid and ukf) | python (reference classes)
     input_case: IV             # I EMG+GRF | II EMG+knee | III GRF+knee | IV all
     model_path: ''             # '' = shipped default model of the input case
     calibration: ''            # per-user calibration file; '' = none

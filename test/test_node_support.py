@@ -150,9 +150,20 @@ def test_defaults_are_valid_and_match_the_shipped_yaml():
                              .read_text())['hybrid_node']['ros__parameters']
     assert shipped == DEFAULTS
     cfg = load_node_config({})
-    assert cfg.estimator_kwargs() == dict(name='hybrid', input_case='IV', model_path=None,
-                                          calibration=None, body_mass_kg=None)
+    assert cfg.estimator_kwargs() == dict(name='hybrid', backend='native', input_case='IV',
+                                          model_path=None, calibration=None, body_mass_kg=None)
     assert cfg.sync.enabled == ('grf', 'knee', 'emg')
+
+
+def test_backend_parameter_selects_the_reference_classes():
+    from ankle_estimator.factory import make_estimator
+    from ankle_estimator.hybrid import HybridEstimator
+    from ankle_estimator.native import NativeHybridEstimator
+    native = make_estimator(**load_node_config({}).estimator_kwargs())
+    python = make_estimator(**load_node_config({'backend': 'python'}).estimator_kwargs())
+    assert isinstance(native, NativeHybridEstimator) and isinstance(python, HybridEstimator)
+    with pytest.raises(ConfigError, match="parameter 'backend': 'c' is not allowed; allowed: native, python"):
+        load_node_config({'backend': 'c'})
 
 
 @pytest.mark.parametrize('values, message', [
