@@ -509,7 +509,10 @@ def main(argv=None) -> int:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return 1
     except (KeyboardInterrupt, Terminated) as exc:
-        print(f'{PROG}: interrupted, no output written', file=sys.stderr)
+        # only a complete bag is ever renamed to OUT, and OUT did not exist before the replay
+        done = Path(args.output).exists()
+        print(f'{PROG}: interrupted, ' + (f'after {args.output} was complete' if done
+                                          else 'no output written'), file=sys.stderr)
         return 130 if isinstance(exc, KeyboardInterrupt) else 143
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -388,20 +388,21 @@ def test_sigterm_leaves_a_complete_bag_or_nothing(tmp_path):
     long = simulate_trial(get_subject(0), 'walk', 3.0, duration_s=60.0, seed=3)
     bag = write_trial_bag(tmp_path / 'long', long)
     out = tmp_path / 'out'
-    proc = subprocess.Popen([SCRIPT, str(bag), str(out), '--estimator', 'ukf', '--no-progress'],
+    # ekf: a Python estimator, so that the replay (~3 s) is usually still running at the signal
+    proc = subprocess.Popen([SCRIPT, str(bag), str(out), '--estimator', 'ekf', '--no-progress'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(2.5)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert 'Traceback' not in err
-    if proc.returncode == 0:      # it had finished: the bag must be complete
+    if out.exists():              # it had finished writing (before or despite the signal)
         assert len(read_output(out)[c.ANKLE_ESTIMATE]) == long.n
-    elif proc.returncode == -signal.SIGTERM:    # killed before its handler was installed
-        assert not out.exists()
-    else:
-        assert proc.returncode == 128 + signal.SIGTERM
-        assert err.strip() == 'ankle_replay: interrupted, no output written'
-        assert not out.exists()
+    if proc.returncode == 128 + signal.SIGTERM:    # the replay's own handler
+        assert err.strip() == ('ankle_replay: interrupted, ' + (
+            f'after {out} was complete' if out.exists() else 'no output written'))
+    else:                          # finished (0), or killed before / after its handler was set
+        assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, err)
+        assert out.exists() or proc.returncode != 0
     assert sorted(p.name for p in tmp_path.iterdir()) == (['long', 'out'] if out.exists()
                                                           else ['long'])
 
