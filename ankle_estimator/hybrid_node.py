@@ -33,6 +33,7 @@ from std_msgs.msg import Float32MultiArray, Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from ankle_estimator.factory import make_estimator
+from ankle_estimator.interface import health_values
 from ankle_estimator.markers import LegGeometry
 from ankle_estimator.node_params import (DEFAULTS, load_node_config, parameter_table,
                                          unknown_parameters)
@@ -207,7 +208,7 @@ class HybridNode(Node):
     def _reset_estimator(self):
         """Reset the estimator, keeping the count of its own re-initializations."""
         self._node_resets += 1
-        self._estimator_resets += int(_health(self._estimator).get('resets', 0))
+        self._estimator_resets += int(health_values(self._estimator).get('resets', 0))
         self._estimator.reset()
 
     def _estimate_and_publish(self, sec: int, nanosec: int, gyro: float, acc: float, frame: str):
@@ -310,7 +311,7 @@ class HybridNode(Node):
                   'samples_skipped': self._skipped, 'nonfinite_estimates': self._nonfinite,
                   'time_jumps': self._time_jumps, 'callback_errors': self._errors,
                   'last_error': self._last_error}
-        health = _health(self._estimator)
+        health = health_values(self._estimator)
         values['filter_resets'] = (self._node_resets + self._estimator_resets
                                    + int(health.get('resets', 0)))
         values.update({f'estimator.{k}': v for k, v in health.items()})
@@ -341,21 +342,6 @@ class HybridNode(Node):
                 level = 'warn' if level == 'ok' else level
             statuses.append((f'{name}: {sensor}', level, state, r))
         return statuses
-
-
-def _health(estimator) -> dict:
-    """The estimator's optional ``health`` dict (innovation NIS, resets, gating, ...), nested
-    dicts flattened to dotted keys; {} if it has none."""
-    health = getattr(estimator, 'health', None)
-    if not isinstance(health, dict):
-        return {}
-    flat = {}
-    for key, value in health.items():
-        if isinstance(value, dict):
-            flat.update({f'{key}.{k}': v for k, v in value.items()})
-        else:
-            flat[key] = value
-    return flat
 
 
 def _finite(est) -> bool:

@@ -48,3 +48,25 @@ class Estimator(Protocol):
 
     def step(self, m: Measurement) -> Estimate:
         """Fuse what arrived at ``m.stamp`` and return the estimate for that stamp."""
+
+
+def flatten_dotted(mapping: dict) -> dict:
+    """Nested mappings as one level, keys joined with dots (``{'a': {'b': 1}}`` -> ``{'a.b': 1}``),
+    the way ROS parameter and diagnostic names nest."""
+    flat = {}
+
+    def visit(prefix: str, value) -> None:
+        if isinstance(value, dict):
+            for key, item in value.items():
+                visit(f'{prefix}.{key}' if prefix else str(key), item)
+        else:
+            flat[prefix] = value
+    visit('', mapping)
+    return flat
+
+
+def health_values(estimator) -> dict:
+    """An estimator's optional ``health`` dict (resets, NIS, gating, ...) flattened with
+    :func:`flatten_dotted`; {} if it has none."""
+    health = getattr(estimator, 'health', None)
+    return flatten_dotted(health) if isinstance(health, dict) else {}

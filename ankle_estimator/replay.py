@@ -36,7 +36,7 @@ from ankle_estimator import contract as c
 from ankle_estimator.bagio import BagData, BagError, align_to_imu, read_sensor_bag
 from ankle_estimator.estimate_bag import DiagnosticsRecord, EstimateSeries, write_estimate_bag
 from ankle_estimator.factory import ESTIMATORS, INPUT_CASES, make_estimator
-from ankle_estimator.interface import Estimate
+from ankle_estimator.interface import Estimate, flatten_dotted, health_values
 from ankle_estimator.messages import TYPESTORE
 from ankle_estimator.node_params import (DEFAULTS, ConfigError, NodeConfig, load_node_config,
                                          unknown_parameters)
@@ -101,33 +101,7 @@ def load_params_file(path) -> dict:
         if len(nodes) != 1:
             raise ReplayError(f'{path}: no "hybrid_node: ros__parameters:" section')
         key = next(iter(nodes))
-    flat = {}
-
-    def flatten(prefix, value):
-        if isinstance(value, dict):
-            for k, v in value.items():
-                flatten(f'{prefix}.{k}' if prefix else str(k), v)
-        else:
-            flat[prefix] = value
-    flatten('', nodes[key])
-    return flat
-
-
-def _estimator_values(estimator) -> dict:
-    """The estimator's own diagnostics (hybrid_node's ``diagnostics()``, or the filters' ``health``)
-    flattened to ``key -> value`` (nested dicts as ``key.sub``)."""
-    extra = getattr(estimator, 'diagnostics', None)
-    values = extra() if callable(extra) else getattr(estimator, 'health', None)
-    out = {}
-
-    def flatten(prefix, value):
-        if isinstance(value, dict):
-            for k, v in value.items():
-                flatten(f'{prefix}.{k}' if prefix else str(k), v)
-        else:
-            out[prefix] = value
-    flatten('', values if isinstance(values, dict) else {})
-    return out
+    return flatten_dotted(nodes[key])
 
 
 class NodePipeline:
@@ -219,7 +193,7 @@ class NodePipeline:
 
     def _reset(self) -> None:
         """Reset the estimator, keeping the count of its own re-initializations (as the node)."""
-        self._estimator_resets += int(_estimator_values(self.estimator).get('resets', 0))
+        self._estimator_resets += int(health_values(self.estimator).get('resets', 0))
         self.estimator.reset()
 
     # --- diagnostics, once per diagnostics_period_s of bag time ---------------------------------
@@ -240,7 +214,7 @@ class NodePipeline:
                 'estimates_published': len(self.rows), 'samples_skipped': self.skipped,
                 'nonfinite_estimates': self.nonfinite, 'time_jumps': self.time_jumps,
                 'filter_resets': (self.time_jumps + self.nonfinite + self.errors + self._estimator_resets
-                                  + int(_estimator_values(self.estimator).get('resets', 0))),
+                                  + int(health_values(self.estimator).get('resets', 0))),
                 'callback_errors': self.errors, 'last_error': self.last_error}
 
     def statuses(self, log_ns: int) -> list:
@@ -253,7 +227,7 @@ class NodePipeline:
         rates = {s: (counts[s] - self._rate_counts.get(s, 0)) / elapsed for s in counts}
         self._rate_counts, self._rate_ns = counts, log_ns
         values = {'estimate_rate_hz': rates['estimates'], **self.counters,
-                  **_estimator_values(self.estimator)}
+                  **health_values(self.estimator)}
         problems = [f'{s} {report[s]["state"]}' for s in SENSORS
                     if report[s]['state'] not in ('ok', 'disabled')]
         if self.errors:
