@@ -32,7 +32,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 
 from ankle_estimator import contract as c
-from ankle_estimator.interface import Measurement
+from ankle_estimator.interface import Measurement, one_line
 from ankle_estimator.messages import TYPESTORE, DecodeError, decode, trial_rows
 
 #: Stamp of the first sample of a written bag [ns since the epoch] (2023-11-14T22:13:20Z), so
@@ -277,7 +277,7 @@ def read_sensor_bag(path, namespace: str = '', truth: bool = True) -> BagData:
     except Exception as err:   # noqa: BLE001 - whatever a damaged file makes the reader raise
         files = _storage_files(path, kind)
         if kind == 'sqlite3' or not all(f.suffix == '.mcap' for f in files):
-            raise BagError(f'{path}: corrupt bag ({_one_line(err)})') from None
+            raise BagError(f'{path}: corrupt bag ({one_line(err)})') from None
         raw, ignored, truncated = _read_mcap_stream(files, wanted, err)
         custom = {}
     if not any(msgs for msgs, _ in raw.values()):
@@ -288,10 +288,6 @@ def read_sensor_bag(path, namespace: str = '', truth: bool = True) -> BagData:
     except DecodeError as err:
         raise BagError(f'{path}: {err}') from None
     return BagData(str(path), topics, sorted(ignored), custom, truncated)
-
-
-def _one_line(err: Exception) -> str:
-    return ' '.join(str(err).split()) or type(err).__name__
 
 
 def _read_with_rosbags(path: Path, wanted: dict):
@@ -344,8 +340,8 @@ def _read_mcap_stream(files: list, wanted: dict, cause: Exception):
                 count = sum(len(m) for m, _ in raw.values())
                 if not count:
                     raise BagError(f'{file}: corrupt or truncated MCAP with no readable contract '
-                                   f'message ({_one_line(cause)})') from None
-                warnings.warn(f'{file}: truncated or corrupt MCAP ({_one_line(err)}); read the '
+                                   f'message ({one_line(cause)})') from None
+                warnings.warn(f'{file}: truncated or corrupt MCAP ({one_line(err)}); read the '
                               f'{count} contract messages before the break', BagWarning,
                               stacklevel=3)
                 broke = True

@@ -43,6 +43,7 @@ import numpy as np
 from ankle_estimator import contract as c
 from ankle_estimator import metrics
 from ankle_estimator.factory import ESTIMATORS, INPUT_CASES
+from ankle_estimator.interface import one_line
 
 PROG = 'ankle_eval'
 CALIBRATED = 'hybrid+cal'         # label of the hybrid calibrated on the subject's walk
@@ -551,7 +552,7 @@ def evaluate(args, command: str, spec=None) -> dict:
         try:
             generate_test_set(args.generate_test_set, spec, progress=not args.no_progress)
         except (FileExistsError, OSError, ValueError) as err:
-            raise EvalError(_one_line(err)) from None
+            raise EvalError(one_line(err)) from None
         paths.insert(0, args.generate_test_set)
         test_set = describe(spec)
     bags = find_bags(paths)
@@ -563,7 +564,7 @@ def evaluate(args, command: str, spec=None) -> dict:
     jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup)
     results = run_jobs(jobs, args.jobs, progress=not args.no_progress)
     for message in dict.fromkeys(w for r in results for w in r.warnings):
-        print(f'{PROG}: warning: {_one_line(message)}', file=sys.stderr)
+        print(f'{PROG}: warning: {one_line(message)}', file=sys.stderr)
     scores = [s for r in results for s in r.scores]
     if not scores:
         raise EvalError('no bag could be scored (bags need /imu and the ground-truth topics)')
@@ -575,16 +576,12 @@ def evaluate(args, command: str, spec=None) -> dict:
         return write_report(out, scores, tables, merge_phase(results), trace, command, bags,
                             time.perf_counter() - start, cases[0], test_set, code)
     except OSError as err:
-        raise EvalError(f'{out}: cannot write the results ({_one_line(err)})') from None
+        raise EvalError(f'{out}: cannot write the results ({one_line(err)})') from None
 
 
 def _git_commit() -> str:
     from ankle_estimator.lstm.io import git_commit
     return git_commit()
-
-
-def _one_line(err) -> str:
-    return ' '.join(str(err).split()) or type(err).__name__
 
 
 def main(argv=None) -> int:

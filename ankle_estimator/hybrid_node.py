@@ -33,11 +33,11 @@ from std_msgs.msg import Float32MultiArray, Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from ankle_estimator.factory import make_estimator
-from ankle_estimator.interface import health_values
+from ankle_estimator.interface import estimate_is_finite, health_values, one_line
 from ankle_estimator.markers import LegGeometry
 from ankle_estimator.node_params import (DEFAULTS, load_node_config, parameter_table,
                                          unknown_parameters)
-from ankle_estimator.ros_messages import init_ros, one_line
+from ankle_estimator.ros_messages import init_ros
 from ankle_estimator.ros_convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
@@ -226,7 +226,7 @@ class HybridNode(Node):
         c1, t1 = time.thread_time_ns(), time.perf_counter_ns()
         est = self._estimator.step(m)
         t2, c2 = time.perf_counter_ns(), time.thread_time_ns()
-        if not _finite(est):
+        if not estimate_is_finite(est):
             self._nonfinite += 1
             self._skipped += 1
             self._reset_estimator()
@@ -342,12 +342,6 @@ class HybridNode(Node):
                 level = 'warn' if level == 'ok' else level
             statuses.append((f'{name}: {sensor}', level, state, r))
         return statuses
-
-
-def _finite(est) -> bool:
-    return (math.isfinite(est.theta) and math.isfinite(est.theta_dot)
-            and math.isfinite(est.grf_z) and math.isfinite(est.torque)
-            and bool(est.covariance.shape == (3, 3)) and math.isfinite(float(est.covariance.sum())))
 
 
 def make_executor(kind: str, context=None):

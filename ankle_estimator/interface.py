@@ -5,6 +5,7 @@ An estimator is stepped once per IMU sample with a :class:`Measurement` holding 
 for that stamp (``None`` = that sensor has nothing for this step) and returns an
 :class:`Estimate` of the state ``x = [theta, theta_dot, F_z]`` with its covariance.
 """
+import math
 from dataclasses import dataclass
 from typing import Optional, Protocol
 
@@ -70,3 +71,16 @@ def health_values(estimator) -> dict:
     :func:`flatten_dotted`; {} if it has none."""
     health = getattr(estimator, 'health', None)
     return flatten_dotted(health) if isinstance(health, dict) else {}
+
+
+def estimate_is_finite(est: Estimate) -> bool:
+    """True if every field of ``est`` is finite and its covariance is 3 x 3 (what the node and
+    the replay check before publishing an estimate)."""
+    return (math.isfinite(est.theta) and math.isfinite(est.theta_dot)
+            and math.isfinite(est.grf_z) and math.isfinite(est.torque)
+            and est.covariance.shape == (3, 3) and math.isfinite(float(est.covariance.sum())))
+
+
+def one_line(err: BaseException) -> str:
+    """An exception's text on one line (its type name if it has none), for one-line errors."""
+    return ' '.join(str(err).split()) or type(err).__name__

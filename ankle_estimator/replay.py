@@ -22,7 +22,6 @@ estimate per IMU sample that the node would estimate, with that sample's header 
 clock), so replaying twice gives the same bag.
 """
 import argparse
-import math
 import signal
 import sys
 import warnings
@@ -36,7 +35,8 @@ from ankle_estimator import contract as c
 from ankle_estimator.bagio import BagData, BagError, align_to_imu, read_sensor_bag
 from ankle_estimator.estimate_bag import DiagnosticsRecord, EstimateSeries, write_estimate_bag
 from ankle_estimator.factory import ESTIMATORS, INPUT_CASES, make_estimator
-from ankle_estimator.interface import Estimate, flatten_dotted, health_values
+from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
+                                       one_line)
 from ankle_estimator.messages import TYPESTORE
 from ankle_estimator.node_params import (DEFAULTS, ConfigError, NodeConfig, load_node_config,
                                          unknown_parameters)
@@ -90,7 +90,7 @@ def load_params_file(path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise ReplayError(f'{path}: cannot read the parameter file ({_one_line(err)})') from None
+        raise ReplayError(f'{path}: cannot read the parameter file ({one_line(err)})') from None
     nodes = {k: v['ros__parameters'] for k, v in (data or {}).items()
              if isinstance(data, dict) and isinstance(v, dict)
              and isinstance(v.get('ros__parameters'), dict)} if isinstance(data, dict) else {}
@@ -183,7 +183,7 @@ class NodePipeline:
                 self.skipped += 1
                 self.last_error = f'imu: {type(exc).__name__}: {exc}'
                 est = None
-            if est is not None and not _finite(est):
+            if est is not None and not estimate_is_finite(est):
                 self.nonfinite += 1
                 self.skipped += 1
                 self._reset()
@@ -243,13 +243,6 @@ class NodePipeline:
                 level = 'warn'
             out.append((f'{PROG}: {sensor}', level, state, r))
         return out
-
-
-def _finite(est) -> bool:
-    """hybrid_node's test of an estimate before it is published."""
-    return (math.isfinite(est.theta) and math.isfinite(est.theta_dot)
-            and math.isfinite(est.grf_z) and math.isfinite(est.torque)
-            and est.covariance.shape == (3, 3) and math.isfinite(float(est.covariance.sum())))
 
 
 def _events(bag: BagData, sensors) -> tuple:
@@ -332,7 +325,7 @@ def build_estimator(config: NodeConfig, calibration=None):
     try:
         return make_estimator(**kwargs)
     except (ValueError, OSError) as err:
-        raise ReplayError(_one_line(err)) from None
+        raise ReplayError(one_line(err)) from None
     except NotImplementedError as err:
         raise ReplayError(f'estimator {config.estimator!r} is not available yet ({err})') from None
 
@@ -368,7 +361,7 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
     try:
         bag = read_sensor_bag(path, namespace=namespace, truth=True)
     except BagError as err:
-        raise ReplayError(f'calibration walk: {_one_line(err)}') from None
+        raise ReplayError(f'calibration walk: {one_line(err)}') from None
     if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
         raise ReplayError(f'{path}: a calibration walk needs {c.ANKLE_TRUTH} and {c.GRF_TRUTH}')
     recorder = _MeasurementRecorder()
@@ -379,7 +372,7 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
         return calibrate(make, recorder.measurements, truth['theta'][index],
                          truth['grf_z_true'][index], source=str(path))
     except ValueError as err:
-        raise ReplayError(_one_line(err)) from None
+        raise ReplayError(one_line(err)) from None
 
 
 def read_input(path, namespace: str = '') -> BagData:
@@ -389,9 +382,9 @@ def read_input(path, namespace: str = '') -> BagData:
         try:
             bag = read_sensor_bag(path, namespace=namespace, truth=False)
         except BagError as err:
-            raise ReplayError(_one_line(err)) from None
+            raise ReplayError(one_line(err)) from None
     for w in caught:
-        print(f'{PROG}: warning: {_one_line(w.message)}', file=sys.stderr)
+        print(f'{PROG}: warning: {one_line(w.message)}', file=sys.stderr)
     return bag
 
 
@@ -420,8 +413,8 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
         config = node_config(estimator, input_case, model, None if walk else calibration,
                              body_mass_kg, parameters)
     except ConfigError as err:
-        raise ReplayError(f'{params_file}: {_one_line(err)}' if params_file
-                          else _one_line(err)) from None
+        raise ReplayError(f'{params_file}: {one_line(err)}' if params_file
+                          else one_line(err)) from None
     bag = read_input(in_path, namespace)
     if bag.imu is None:
         raise ReplayError(f'{in_path}: no {c.IMU} messages, nothing to step the estimator on')
@@ -434,14 +427,10 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     try:
         write_estimate_bag(out_path, result.series, result.diagnostics, TYPESTORE, PROG, namespace)
     except BagError as err:
-        raise ReplayError(_one_line(err)) from None
+        raise ReplayError(one_line(err)) from None
     except OSError as err:
-        raise ReplayError(f'{out_path}: cannot write ({_one_line(err)})') from None
+        raise ReplayError(f'{out_path}: cannot write ({one_line(err)})') from None
     return result
-
-
-def _one_line(err) -> str:
-    return ' '.join(str(err).split()) or type(err).__name__
 
 
 def parse_args(argv):

@@ -10,6 +10,8 @@ from typing import List, Optional
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
+from ankle_estimator.interface import one_line
+
 
 def init_ros(prog: str, ros_args: List[str], large_dds_buffers: bool = False) -> Optional[list]:
     """``rclpy.init`` for the console script ``prog`` with the ROS arguments ``ros_args``.
@@ -67,11 +69,6 @@ def rosbags_qos(profile) -> Qos:
                _duration(profile.deadline), _duration(profile.lifespan),
                enum(QosLiveliness, profile.liveliness), _duration(profile.liveliness_lease_duration),
                bool(profile.avoid_ros_namespace_conventions))
-
-
-def one_line(err: BaseException) -> str:
-    """An exception's text on one line."""
-    return ' '.join(str(err).split()) or type(err).__name__
 
 
 # Fast DDS' default shared-memory transport buffers about 0.1 s of a 1000 Hz, 6-topic stream
