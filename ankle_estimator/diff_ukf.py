@@ -37,6 +37,7 @@ from ankle_estimator.filters.model import GRF_Z, N_STATE, R_COP, THETA, THETA_DO
     ProcessModel
 from ankle_estimator.filters.estimators import chi2_quantile_1dof
 from ankle_estimator.filters.ukf import merwe_weights
+from ankle_estimator.hybrid import DT_RANGE_S, NOMINAL_DT_S
 
 #: Linear measurements of the joint update, in FilterEstimator's order; the last two are the
 #: LSTM's pseudo-measurements.
@@ -83,7 +84,7 @@ class FilterInputs:
                                        else getattr(self, f.name)[:, start:stop].copy())
                               for f in fields(FilterInputs)})
         out.F[:, 0], out.u[:, 0], out.Q[:, 0] = np.eye(N_STATE), 0.0, 0.0
-        out.inflate_dt[:, 0] = 0.005
+        out.inflate_dt[:, 0] = NOMINAL_DT_S
         return out
 
 
@@ -150,7 +151,8 @@ def filter_inputs(trial, cfg: FilterConfig, body_mass_kg: float, q_grf_dropout_s
             Q[i] = model.noise(dt) * np.sqrt(np.outer(q, q))
             if math.isfinite(cfg.theta_prior_density):
                 z_lin[i, 3], r_lin[i, 3], m_lin[i, 3] = cfg.theta_eq_rad, cfg.theta_prior_density / dt, True
-    inflate = np.r_[0.005, np.where((steps >= 1e-4) & (steps <= 0.5), steps, 0.005)]
+    inflate = np.r_[NOMINAL_DT_S, np.where((steps >= DT_RANGE_S[0]) & (steps <= DT_RANGE_S[1]), steps,
+                                           NOMINAL_DT_S)]
     arrays = dict(F=F, u=u, Q=Q, z_lin=z_lin, r_lin=r_lin, m_lin=m_lin, z_tq=z_tq,
                   r_tq=r_tq, m_tq=m_tq, hi_grf=hi_grf, grf_missing=grf_missing, inflate_dt=inflate)
     return FilterInputs(weight=np.array([mass * G]), **{k: v[None] for k, v in arrays.items()})

@@ -71,10 +71,7 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
 
 def _same_case(estimator, input_case: str):
     """``estimator`` if its LSTM model was trained for ``input_case``; else ValueError."""
-    if hasattr(estimator, 'model'):                 # the native hybrid
-        model = estimator.model
-    else:
-        model = getattr(estimator, 'lstm', estimator).predictor.model
+    model = estimator.model
     if model.case != input_case:
         raise ValueError(f'{model.path}: the model is for input case {model.case}, not input case '
                          f'{input_case} (use a case-{input_case} model or input case {model.case})')

@@ -46,6 +46,12 @@ from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.lstm.infer import LSTMEstimator
 
 
+#: The sample interval [s] the variance inflation assumes when the real one is unknown or absurd,
+#: and the range of intervals it takes as they are.
+NOMINAL_DT_S = 0.005
+DT_RANGE_S = (1e-4, 0.5)
+
+
 @dataclass
 class HybridConfig:
     """The hybrid's own tunables (the UKF's are a :class:`FilterConfig`)."""
@@ -97,14 +103,19 @@ class HybridEstimator:
     def __init__(self, model=None, case: str = 'IV', body_mass_kg: Optional[float] = None,
                  filter_config: Optional[FilterConfig] = None,
                  config: Optional[HybridConfig] = None, calibration: Optional[Calibration] = None):
-        fcfg = filter_config or hybrid_filter_config()
-        self.cfg = config or HybridConfig()
+        # copies: the calibration and mass below must not leak into the caller's configs
+        fcfg = replace(filter_config) if filter_config is not None else hybrid_filter_config()
+        self.cfg = replace(config) if config is not None else HybridConfig()
         self.calibration = calibration
+        self._cal_scales = None      # per force-sensor state: outer(s, s) of the variance scales
         if calibration is not None:
             fcfg.theta_prior_density = math.inf
             self.cfg.theta_offset_rad = calibration.theta_offset_rad
             if body_mass_kg is None and calibration.body_mass_kg is not None:
                 body_mass_kg = calibration.body_mass_kg
+            self._cal_scales = {missing: np.outer(s, s) for missing, s in (
+                (False, np.sqrt([calibration.theta_var_scale, 1.0, calibration.grf_var_scale])),
+                (True, np.sqrt([calibration.theta_var_scale, 1.0, calibration.grf_dropout_var_scale])))}
         if body_mass_kg is not None:
             fcfg.body_mass_kg = float(body_mass_kg)
         self.ukf = UnscentedKalmanFilterEstimator(fcfg)
@@ -120,6 +131,11 @@ class HybridEstimator:
         self.ukf.reset()
         self.lstm.reset()
         self._last_stamp: Optional[float] = None
+
+    @property
+    def model(self):
+        """The LSTM model (:class:`~ankle_estimator.lstm.io.LSTMModel`) in use."""
+        return self.lstm.model
 
     @property
     def body_mass_kg(self) -> float:
@@ -153,23 +169,20 @@ class HybridEstimator:
                                      c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
         q_scale = self._q_dropout if grf_missing else 1.0
         estimate = self.ukf.step_with(m, extra, q_scale)
-        if self.calibration is not None:
-            cal = self.calibration
-            grf_scale = cal.grf_dropout_var_scale if grf_missing else cal.grf_var_scale
-            s = np.sqrt([cal.theta_var_scale, 1.0, grf_scale])
-            covariance = estimate.covariance * np.outer(s, s)
+        if self._cal_scales is not None:
+            covariance = estimate.covariance * self._cal_scales[grf_missing]
             covariance[0, 0] += self.cfg.calibration_drift_std_rad ** 2
             estimate = replace(estimate, covariance=covariance)   # the UKF's own stays unscaled
         return estimate
 
     def _dt(self, stamp: float) -> float:
-        """Time since the previous sample [s] for the variance inflation (nominal 5 ms when
-        unknown, non-positive or absurd)."""
+        """Time since the previous sample [s] for the variance inflation (NOMINAL_DT_S when
+        unknown, or outside DT_RANGE_S)."""
         last, self._last_stamp = self._last_stamp, stamp
         if last is None or not math.isfinite(stamp):
-            return 0.005
+            return NOMINAL_DT_S
         dt = stamp - last
-        return dt if 1e-4 <= dt <= 0.5 else 0.005
+        return dt if DT_RANGE_S[0] <= dt <= DT_RANGE_S[1] else NOMINAL_DT_S
 
     @property
     def health(self) -> dict:

@@ -45,8 +45,6 @@ SENSOR_MEASUREMENTS = ('gyro', 'acc_load', 'grf', 'grf_torque', 'theta', 'lstm_t
 PSEUDO_MEASUREMENTS = {'lstm_theta': 'theta', 'lstm_grf': 'grf'}
 #: enum Group of native.h.
 GROUP_CODES = {'imu': 0, 'emg': 1, 'grf': 2, 'knee': 3}
-#: HybridEstimator._dt: nominal dt, and the range of dts used as they are [s].
-HYBRID_DT = {'nominal_dt': 0.005, 'dt_min': 1e-4, 'dt_max': 0.5}
 
 
 def _emg_values(emg) -> tuple:
@@ -113,6 +111,7 @@ def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
 def _hybrid_spec(hybrid) -> dict:
     """Everything the C hybrid takes from the Python HybridEstimator ``hybrid`` beyond its UKF."""
     from ankle_estimator.contract import EMG_MUSCLES
+    from ankle_estimator.hybrid import DT_RANGE_S, NOMINAL_DT_S
     from ankle_estimator.lstm import infer
     from ankle_estimator.lstm.features import CLIP_STD, GROUP_SIGNALS
     predictor, cfg, cal = hybrid.lstm.predictor, hybrid.cfg, hybrid.calibration
@@ -129,7 +128,8 @@ def _hybrid_spec(hybrid) -> dict:
         'theta_corr_time_s': cfg.theta_corr_time_s, 'grf_corr_time_s': cfg.grf_corr_time_s,
         'theta_r_scale': cfg.theta_r_scale, 'grf_r_scale': cfg.grf_r_scale,
         'theta_offset_rad': cfg.theta_offset_rad, 'min_variance_theta': cfg.min_variance_theta,
-        'min_variance_grf_bw': cfg.min_variance_grf_bw, 'q_dropout': hybrid._q_dropout, **HYBRID_DT,
+        'min_variance_grf_bw': cfg.min_variance_grf_bw, 'q_dropout': hybrid._q_dropout,
+        'nominal_dt': NOMINAL_DT_S, 'dt_min': DT_RANGE_S[0], 'dt_max': DT_RANGE_S[1],
         'calibration': None if cal is None else (cal.theta_var_scale, cal.grf_var_scale,
                                                  cal.grf_dropout_var_scale, cfg.calibration_drift_std_rad ** 2),
     }
@@ -217,5 +217,5 @@ class NativeHybridEstimator(_NativeEstimator):
         reference = HybridEstimator(model, case, body_mass_kg, filter_config, config, calibration)
         self.cfg, self.filter_config = reference.cfg, reference.ukf.cfg
         self.calibration = reference.calibration
-        self.model = reference.lstm.predictor.model
+        self.model = reference.model
         self._build(_filter_spec(reference.ukf), _hybrid_spec(reference))

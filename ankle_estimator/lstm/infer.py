@@ -170,6 +170,11 @@ class LSTMEstimator:
         self._mean = self._var = self._slope = None
 
     @property
+    def model(self) -> LSTMModel:
+        """The LSTM model in use."""
+        return self.predictor.model
+
+    @property
     def body_mass_kg(self) -> float:
         """Mass [kg] used now for the BW scaling: the given one or the online estimate."""
         return self.mass.value
