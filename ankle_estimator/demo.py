@@ -116,10 +116,9 @@ def score(bag: Path, out: Path) -> list:
     dropout = ~aligned.present[c.GRF]
     live = read_estimates(bag)
     rows = {'hybrid (live node)': np.array([live.get(int(s), (np.nan, np.nan)) for s in stamps])}
-    sensors = read_sensor_bag(bag, truth=False)
-    for name in ('ukf', 'lstm'):
+    for name in ('ukf', 'lstm'):     # the replay reads only the sensor topics of ``data``
         config = node_config(name)
-        result = replay_bagdata(sensors, build_estimator(config), config, progress=False)
+        result = replay_bagdata(data, build_estimator(config), config, progress=False)
         series = result.series
         stamp_ns = series.stamp_sec.astype(np.int64) * 1_000_000_000 + series.stamp_nanosec
         by_stamp = dict(zip(stamp_ns.tolist(), zip(series.theta, series.grf_z)))

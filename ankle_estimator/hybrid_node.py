@@ -21,7 +21,6 @@ import time
 from typing import Optional
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import yaml
@@ -37,7 +36,7 @@ from ankle_estimator.interface import estimate_is_finite, health_values, one_lin
 from ankle_estimator.markers import LegGeometry
 from ankle_estimator.node_params import (DEFAULTS, load_node_config, parameter_table,
                                          unknown_parameters)
-from ankle_estimator.ros_messages import init_ros
+from ankle_estimator.ros_messages import init_ros, make_executor
 from ankle_estimator.ros_convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
@@ -344,18 +343,6 @@ class HybridNode(Node):
         return statuses
 
 
-def make_executor(kind: str, context=None):
-    """rclpy.experimental.EventsExecutor for 'events' (if this rclpy has it), else the
-    SingleThreadedExecutor. Drive it with ``spin_once`` (see :func:`main`)."""
-    if kind == 'events':
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor(context=context)
-        except ImportError:   # pragma: no cover - rclpy older than Jazzy
-            pass
-    return SingleThreadedExecutor(context=context)
-
-
 def params_file_problem(args) -> Optional[str]:
     """One line if a ``--params-file`` in ``args`` is missing or not YAML, else None."""
     for flag, path in zip(args, args[1:]):
@@ -402,8 +389,7 @@ def main(argv=None) -> int:
                 return 2
             raise
         node.warn_unmatched_params_files(args)
-        executor = make_executor(node.config.executor)
-        executor.add_node(node)
+        executor = make_executor(node, kind=node.config.executor)
         while not stop:
             executor.spin_once(timeout_sec=0.1)
         executor.shutdown()

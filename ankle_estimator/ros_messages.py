@@ -42,12 +42,19 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f'{package}.{kind}'), name)
 
 
-def make_executor(*nodes, context=None):
-    """rclpy's EventsExecutor (about 3x less overhead per message), else SingleThreadedExecutor."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor(context=context)
-    except ImportError:   # pragma: no cover - rclpy older than Jazzy
+def make_executor(*nodes, kind: str = 'events', context=None):
+    """An executor with ``nodes`` added: rclpy's EventsExecutor for ``kind='events'`` (about 3x
+    less overhead per message; drive it with ``spin_once``: its ``spin`` in these wheels
+    busy-waits without timers or signal handlers), the SingleThreadedExecutor for 'single' or
+    when this rclpy has no EventsExecutor."""
+    executor = None
+    if kind == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor(context=context)
+        except ImportError:   # pragma: no cover - rclpy older than Jazzy
+            pass
+    if executor is None:
         from rclpy.executors import SingleThreadedExecutor
         executor = SingleThreadedExecutor(context=context)
     for node in nodes:

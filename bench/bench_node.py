@@ -149,7 +149,7 @@ class Checker:
 def run_variant(name: str, args, domain: int) -> dict:
     import rclpy
     from rclpy.context import Context
-    from ankle_estimator.hybrid_node import make_executor
+    from ankle_estimator.ros_messages import make_executor
     from ankle_estimator.ros_messages import use_large_dds_buffers
 
     # the child processes get the environment this script started with (the checker's own
@@ -164,8 +164,7 @@ def run_variant(name: str, args, domain: int) -> dict:
     used = CASE_SENSORS[args.input_case] if name != 'naive' else SENSORS
     unused = [('/' + TOPICS[s], MSG_TYPES[s]) for s in SENSORS if s not in used]
     checker = Checker(context, args.with_truth, unused)
-    executor = make_executor('events', context=context)
-    executor.add_node(checker.node)
+    executor = make_executor(checker.node, context=context)
     started = time.monotonic()
     logs = tempfile.TemporaryDirectory(prefix='bench_node_')
     node_log = open(Path(logs.name) / 'node.log', 'w+')
