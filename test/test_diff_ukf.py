@@ -18,13 +18,7 @@ from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """The filter's tiny batched ops (the Cholesky above all) are far slower with 2 threads."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
 
 def _trial(duration=8.0, seed=3, speed=4.0):

@@ -56,35 +56,27 @@ class EchoEstimator:
                         covariance=np.diag([1.0, 2.0, 3.0]))
 
 
-class Rig:
-    """HybridNode + a source/sink node in one process; publishes samples and waits for results."""
+class NodeRig:
+    """A HybridNode and a source/sink node ``io`` in one process and one context, spun by a
+    SingleThreadedExecutor; ``io`` records the node's estimates, F_z, covariances and diagnostics
+    (queues of ``depth``). ``params``: the node's parameters. Subclasses add the publishers."""
 
-    def __init__(self, domain_id: int, **params):
+    def __init__(self, domain_id: int, io_name: str, depth: int, estimator=None, params=None):
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        overrides = [Parameter(k, value=v) for k, v in params.items()]
-        self.estimator = EchoEstimator()
-        self.node = HybridNode(estimator=self.estimator, context=self.context,
-                               parameter_overrides=overrides)
-        self.io = rclpy.create_node('rig', context=self.context)
-        self.pub = {'imu': self.io.create_publisher(Imu, 'imu', SENSOR_QOS),
-                    'grf': self.io.create_publisher(WrenchStamped, 'grf', SENSOR_QOS),
-                    'knee': self.io.create_publisher(JointState, 'knee/joint_states', SENSOR_QOS),
-                    'emg': self.io.create_publisher(Float32MultiArray, 'emg', SENSOR_QOS)}
-        self.estimates, self.wrenches, self.covariances, self.diagnostics, self.markers = \
-            [], [], [], [], []
-        self.io.create_subscription(JointState, 'ankle/estimate', self.estimates.append, 100)
-        self.io.create_subscription(WrenchStamped, 'grf/estimate', self.wrenches.append, 100)
-        self.io.create_subscription(Float64MultiArray, 'ankle/estimate/covariance',
-                                    self.covariances.append, 100)
-        self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
-        self.io.create_subscription(MarkerArray, 'ankle/markers', self.markers.append, 10)
+        self.node = HybridNode(estimator=estimator, context=self.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in (params or {}).items()])
+        self.io = rclpy.create_node(io_name, context=self.context)
+        self.estimates, self.wrenches, self.covariances, self.diagnostics = [], [], [], []
+        for kind, topic, sink, size in (
+                (JointState, 'ankle/estimate', self.estimates, depth),
+                (WrenchStamped, 'grf/estimate', self.wrenches, depth),
+                (Float64MultiArray, 'ankle/estimate/covariance', self.covariances, depth),
+                (DiagnosticArray, '/diagnostics', self.diagnostics, 100)):
+            self.io.create_subscription(kind, topic, sink.append, size)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.io)
-        self.t0 = time.time() - 2.0
-        self.spin_until(lambda: self.io.count_subscribers('imu') > 0, 5.0)
-        self.spin_until(lambda: self.io.count_publishers('ankle/estimate') > 0, 5.0)
 
     def close(self):
         self.executor.shutdown()
@@ -99,6 +91,23 @@ class Rig:
                 return False
             self.executor.spin_once(timeout_sec=0.01)
         return True
+
+
+class Rig(NodeRig):
+    """HybridNode + a source/sink node in one process; publishes samples and waits for results."""
+
+    def __init__(self, domain_id: int, **params):
+        self.estimator = EchoEstimator()
+        super().__init__(domain_id, 'rig', 100, estimator=self.estimator, params=params)
+        self.pub = {'imu': self.io.create_publisher(Imu, 'imu', SENSOR_QOS),
+                    'grf': self.io.create_publisher(WrenchStamped, 'grf', SENSOR_QOS),
+                    'knee': self.io.create_publisher(JointState, 'knee/joint_states', SENSOR_QOS),
+                    'emg': self.io.create_publisher(Float32MultiArray, 'emg', SENSOR_QOS)}
+        self.markers = []
+        self.io.create_subscription(MarkerArray, 'ankle/markers', self.markers.append, 10)
+        self.t0 = time.time() - 2.0
+        self.spin_until(lambda: self.io.count_subscribers('imu') > 0, 5.0)
+        self.spin_until(lambda: self.io.count_publishers('ankle/estimate') > 0, 5.0)
 
     def stamp(self, k: int):
         t = self.t0 + k * DT

@@ -18,13 +18,7 @@ from ankle_sim.trial import Trial
 RATE = 100.0
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Small LSTMs run fastest on one thread; several threads stall on a shared, busy CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures('one_torch_thread')
 
 
 def synthetic_trial(seconds=6.0, seed=0, subject=0, mass=70.0, rate=RATE) -> Trial:

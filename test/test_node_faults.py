@@ -18,20 +18,16 @@ import pytest
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
-from std_msgs.msg import (Float32MultiArray, Float64MultiArray, MultiArrayDimension,  # noqa: E402
+from std_msgs.msg import (Float32MultiArray, MultiArrayDimension,  # noqa: E402
                           MultiArrayLayout)
 
 from ankle_estimator import contract as c  # noqa: E402
-from ankle_estimator.hybrid_node import SENSOR_QOS, HybridNode  # noqa: E402
+from ankle_estimator.hybrid_node import SENSOR_QOS  # noqa: E402
 from ankle_sim.cohort import get_subject  # noqa: E402
 from ankle_sim.simulate import simulate_trial  # noqa: E402
+from test_hybrid_node import NodeRig  # noqa: E402
 from test_faults import (HARMLESS, K, MESSAGE_FAULTS, MODEL_IV, NAN, Msg,  # noqa: E402
                          PoisonedUKF, drop, trial_messages)
 
@@ -73,45 +69,18 @@ def ros_message(m: Msg):
     return msg
 
 
-class Rig:
+class Rig(NodeRig):
     """hybrid_node (hybrid, case IV) and a source/sink node in one process."""
 
     def __init__(self, domain: int, estimator=None, **params):
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain)
         params = dict(estimator='hybrid', model_path=str(MODEL_IV), diagnostics_period_s=0.1,
                       publish_markers=False, **params)
-        self.node = HybridNode(estimator, context=self.context, parameter_overrides=[
-            Parameter(k, value=v) for k, v in params.items()])
-        self.io = rclpy.create_node('fault_source', context=self.context)
+        super().__init__(domain, 'fault_source', 1000, estimator, params)
         self.pub = {topic: self.io.create_publisher(kind, topic.lstrip('/'), SENSOR_QOS)
                     for topic, kind in ((c.IMU, Imu), (c.GRF, WrenchStamped),
                                         (c.KNEE, JointState), (c.EMG, Float32MultiArray))}
-        self.estimates, self.wrenches, self.covariances, self.diagnostics = [], [], [], []
-        self.io.create_subscription(JointState, 'ankle/estimate', self.estimates.append, 1000)
-        self.io.create_subscription(WrenchStamped, 'grf/estimate', self.wrenches.append, 1000)
-        self.io.create_subscription(Float64MultiArray, 'ankle/estimate/covariance',
-                                    self.covariances.append, 1000)
-        self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
         assert self.spin_until(lambda: self.io.count_subscribers('imu') > 0
                                and self.io.count_publishers('ankle/estimate') > 0, 10.0)
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.io.destroy_node()
-        rclpy.shutdown(context=self.context)
-
-    def spin_until(self, done, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while not done():
-            if time.monotonic() > end:
-                return False
-            self.executor.spin_once(timeout_sec=0.01)
-        return True
 
     def imu_handled(self) -> int:
         """IMU messages the node has taken in and processed (its diagnostics' ``received``)."""
