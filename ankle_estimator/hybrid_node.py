@@ -15,6 +15,7 @@ An IMU sample is held until the other sensors due at its stamp have arrived, at 
 exception out: an unexpected one is logged once per kind, counted, the estimator reset and the
 sample skipped; a non-finite estimate is never published (the estimator is reset instead).
 """
+import functools
 import math
 import sys
 import time
@@ -63,6 +64,8 @@ OUTPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST, depth=50)
 TOPICS = {'imu': 'imu', 'grf': 'grf', 'knee': 'knee/joint_states', 'emg': 'emg'}
 MSG_TYPES = {'imu': Imu, 'grf': WrenchStamped, 'knee': JointState, 'emg': Float32MultiArray}
+#: The decoders of the stamped sensor messages: raw CDR -> (sec, nanosec, values, frame_id).
+_STAMPED_READERS = {'grf': read_grf, 'knee': read_joint_state}
 
 
 class HybridNode(Node):
@@ -113,7 +116,8 @@ class HybridNode(Node):
         self.create_subscription(Imu, TOPICS['imu'], self._on_imu, SENSOR_QOS, raw=True)
         for sensor in cfg.sync.enabled:
             self.create_subscription(MSG_TYPES[sensor], TOPICS[sensor],
-                                     getattr(self, f'_on_{sensor}'), SENSOR_QOS, raw=True)
+                                     functools.partial(self._on_sensor, sensor), SENSOR_QOS,
+                                     raw=True)
         self._wait_timer = self.create_timer(max(cfg.max_wait_s, 1e-6), self._on_wait_timeout)
         self._wait_timer.cancel()
         self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics)
@@ -157,29 +161,19 @@ class HybridNode(Node):
         except Exception as exc:   # noqa: BLE001
             self._failed(sensor, exc)
 
-    def _on_grf(self, data: bytes):
+    def _on_sensor(self, sensor: str, data: bytes):
+        """A raw /grf, /knee/joint_states or /emg message: decode it, then fuse it. EMG has no
+        header; the assembler stamps it by its arrival."""
         try:
-            sec, nanosec, values, frame = read_grf(data)
+            if sensor == 'emg':
+                stamp, values, frame = None, read_float32_array(data), None
+            else:
+                sec, nanosec, values, frame = _STAMPED_READERS[sensor](data)
+                stamp = sec + nanosec * 1e-9
         except Exception as exc:   # noqa: BLE001
-            self._failed('grf', exc)
+            self._failed(sensor, exc)
             return
-        self._feed('grf', sec + nanosec * 1e-9, values, frame)
-
-    def _on_knee(self, data: bytes):
-        try:
-            sec, nanosec, values, frame = read_joint_state(data)
-        except Exception as exc:   # noqa: BLE001
-            self._failed('knee', exc)
-            return
-        self._feed('knee', sec + nanosec * 1e-9, values, frame)
-
-    def _on_emg(self, data: bytes):
-        try:
-            values = read_float32_array(data)
-        except Exception as exc:   # noqa: BLE001
-            self._failed('emg', exc)
-            return
-        self._feed('emg', None, values, None)
+        self._feed(sensor, stamp, values, frame)
 
     def _on_wait_timeout(self):
         self._wait_timer.cancel()
