@@ -54,6 +54,11 @@ TOPIC_TYPES = {
 SENSOR_TOPICS = (IMU, GRF, KNEE, EMG)
 TRUTH_TOPICS = (ANKLE_TRUTH, GRF_TRUTH)
 
+#: The paper's input cases: which sensors besides the IMU the estimators use (EMG for its force plates).
+INPUT_CASES = ('I', 'II', 'III', 'IV')
+CASE_SENSORS = {'I': ('grf', 'emg'), 'II': ('emg', 'knee'), 'III': ('grf', 'knee'),
+                'IV': ('grf', 'knee', 'emg')}
+
 DEFAULT_RATE_HZ = 200.0
 MAX_RATE_HZ = 1000.0
 G = 9.80665  # standard gravity [m/s^2]

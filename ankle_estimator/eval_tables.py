@@ -13,6 +13,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ankle_estimator.contract import INPUT_CASES
+
 
 @dataclass
 class Cell:
@@ -109,7 +111,6 @@ LABELS = {'kf': 'KF', 'ekf': 'EKF', 'ukf': 'UKF', 'lstm': 'LSTM', 'hybrid': 'LST
           'hybrid+cal': 'LSTM+UKF calibrated'}
 TASKS = ('walk', 'sit_to_stand', 'run')
 TASK_LABELS = {'walk': 'Walking', 'sit_to_stand': 'Sitting', 'run': 'Running'}
-CASES = ('I', 'II', 'III', 'IV')
 
 #: The paper's Table II (GRF) and Table III (ankle angle): RMSE (%) for walking, sitting, running.
 PAPER = {
@@ -196,7 +197,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
         out.append(('Per walking speed', t))
 
     walk_all = [s for s in scores if s['task'] == 'walk']
-    cases = _present((s['case'] for s in walk_all), CASES)
+    cases = _present((s['case'] for s in walk_all), INPUT_CASES)
     if len(cases) > 1:
         for metric in ('grf_nrmse', 'ankle_nrmse_offset_free', 'ankle_nrmse', 'grf_nrmse_dropout'):
             t = Table(f'case_{metric}', f'{METRIC_TITLES[metric]} per input case (walking; I '

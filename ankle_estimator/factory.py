@@ -6,10 +6,10 @@ pay for importing torch.
 from dataclasses import fields
 from typing import Optional
 
+from ankle_estimator.contract import INPUT_CASES
 from ankle_estimator.interface import Estimator
 
 ESTIMATORS = ('hybrid', 'ukf', 'ekf', 'kf', 'lstm')
-INPUT_CASES = ('I', 'II', 'III', 'IV')
 FILTERS = ('ukf', 'ekf', 'kf')
 BACKENDS = ('native', 'python')
 

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 import math
 from typing import Any, Dict, Tuple
 
+from ankle_estimator.contract import INPUT_CASES
 from ankle_estimator.factory import BACKENDS, ESTIMATORS
-from ankle_estimator.sync import INPUT_CASES, SENSORS, SyncConfig, config_for_case
+from ankle_estimator.sync import SENSORS, SyncConfig, config_for_case
 
 ESTIMATOR_PREFIX = 'filter.'
 EXECUTORS = ('events', 'single')

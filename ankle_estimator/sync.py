@@ -48,14 +48,10 @@ from typing import Dict, FrozenSet, Optional, Tuple
 
 import numpy as np
 
-from ankle_estimator.contract import EMG_MUSCLES, GRF_FRAME, IMU_FRAME, KNEE_JOINT
+from ankle_estimator.contract import CASE_SENSORS, EMG_MUSCLES, GRF_FRAME, IMU_FRAME, INPUT_CASES, KNEE_JOINT
 from ankle_estimator.interface import Measurement
 
 SENSORS = ('grf', 'knee', 'emg')
-INPUT_CASES = ('I', 'II', 'III', 'IV')
-#: Sensors besides the IMU used in each of the paper's input cases ("force plates" = EMG).
-CASE_SENSORS = {'I': ('grf', 'emg'), 'II': ('emg', 'knee'), 'III': ('grf', 'knee'),
-                'IV': ('grf', 'knee', 'emg')}
 QUEUE_LENGTH = 32          # values kept per sensor while waiting for their IMU sample
 
 

@@ -160,7 +160,8 @@ def run_variant(name: str, args, domain: int) -> dict:
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     from ankle_estimator.hybrid_node import MSG_TYPES, TOPICS
-    from ankle_estimator.sync import CASE_SENSORS, SENSORS
+    from ankle_estimator.contract import CASE_SENSORS
+    from ankle_estimator.sync import SENSORS
     used = CASE_SENSORS[args.input_case] if name != 'naive' else SENSORS
     unused = [('/' + TOPICS[s], MSG_TYPES[s]) for s in SENSORS if s not in used]
     checker = Checker(context, args.with_truth, unused)

@@ -21,10 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ankle_estimator.contract import EMG_MUSCLES, G
+from ankle_estimator.contract import EMG_MUSCLES, G, INPUT_CASES as CASES
 from ankle_estimator.interface import Measurement
-
-CASES = ('I', 'II', 'III', 'IV')
 
 #: Sensor groups used by each input case of the paper; the IMU is always available.
 CASE_GROUPS = {
