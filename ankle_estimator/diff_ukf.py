@@ -1,8 +1,8 @@
 """A differentiable torch UKF equal to the hybrid LSTM-UKF's numpy filter, for end-to-end training.
 
-Same model as :mod:`ankle_estimator.filters` (state ``[theta, theta_dot, F_z, b_g, r_cop]``, the
-exact affine discretization over each step's dt, measurements gyro, grf, acc_load, the theta
-prior, grf_torque) and the same per-step algorithm as ``FilterEstimator.step_with`` on the
+Same model as :mod:`ankle_estimator.filters` (state ``[theta, theta_dot, F_z, b_g, r_cop]`` and
+the hybrid's LSTM angle error ``e``, the exact affine discretization over each step's dt,
+measurements gyro, grf, acc_load, the theta prior, grf_torque) and the same per-step algorithm as ``FilterEstimator.step_with`` on the
 ``'fast'`` UKF backend, which :class:`~ankle_estimator.hybrid.HybridEstimator` runs:
 
 1. predict ``x <- F x + u``, ``P <- F P F^T + Q_t`` (exact: the process model is affine);
@@ -33,18 +33,17 @@ import numpy as np
 import torch
 
 from ankle_estimator.contract import G
-from ankle_estimator.filters.model import GRF_Z, N_STATE, R_COP, THETA, THETA_DOT, GYRO_BIAS, FilterConfig, \
-    ProcessModel
+from ankle_estimator.filters.model import GRF_Z, R_COP, THETA, THETA_DOT, GYRO_BIAS, FilterConfig, ProcessModel
 from ankle_estimator.filters.estimators import chi2_quantile_1dof
 from ankle_estimator.filters.ukf import merwe_weights
-from ankle_estimator.hybrid import DT_RANGE_S, NOMINAL_DT_S
+from ankle_estimator.hybrid import DT_RANGE_S, NOMINAL_DT_S, THETA_ERROR, HybridConfig, lstm_angle_error
 
 #: Linear measurements of the joint update, in FilterEstimator's order; the last two are the
 #: LSTM's pseudo-measurements.
 LINEAR_NAMES = ('gyro', 'grf', 'acc_load', 'theta_prior', 'lstm_theta', 'lstm_grf')
 N_SENSOR_LINEAR = 4
 _ROWS = {'gyro': (THETA_DOT, GYRO_BIAS), 'grf': (GRF_Z,), 'acc_load': (GRF_Z,), 'theta_prior': (THETA,),
-         'lstm_theta': (THETA,), 'lstm_grf': (GRF_Z,)}
+         'lstm_theta': (THETA, THETA_ERROR), 'lstm_grf': (GRF_Z,)}
 
 
 @dataclass
@@ -52,7 +51,7 @@ class FilterInputs:
     """Everything the filter needs per step except the LSTM's pseudo-measurements; numpy
     arrays with a leading batch axis ``B`` and time axis ``T``.
 
-    F (B,T,5,5), u (B,T,5), Q (B,T,5,5): the step's transition and Q_t (q-scaled; identity, 0
+    F (B,T,n,n), u (B,T,n), Q (B,T,n,n) (n = 6 states): the step's transition and Q_t (q-scaled; identity, 0
     and 0 at a step without prediction, e.g. the first); z_lin, r_lin, m_lin (B,T,4): gyro, grf, acc_load, theta prior value,
     variance and presence; z_tq, r_tq, m_tq (B,T): the GRF moment; hi_grf (B,T): upper bound of
     F_z [N]; grf_missing (B,T): the force reading is absent (the hybrid's lstm_grf switch);
@@ -83,7 +82,7 @@ class FilterInputs:
         out = FilterInputs(**{f.name: (getattr(self, f.name) if f.name == 'weight'
                                        else getattr(self, f.name)[:, start:stop].copy())
                               for f in fields(FilterInputs)})
-        out.F[:, 0], out.u[:, 0], out.Q[:, 0] = np.eye(N_STATE), 0.0, 0.0
+        out.F[:, 0], out.u[:, 0], out.Q[:, 0] = np.eye(self.F.shape[-1]), 0.0, 0.0
         out.inflate_dt[:, 0] = NOMINAL_DT_S
         return out
 
@@ -105,24 +104,26 @@ class _Validator:
         return None if self.count >= self.repeats else value
 
 
-def filter_inputs(trial, cfg: FilterConfig, body_mass_kg: float, q_grf_dropout_scale: float) -> FilterInputs:
-    """:class:`FilterInputs` (B = 1) of an ankle_sim Trial, as the hybrid's UKF sees it with the
-    body mass ``body_mass_kg`` [kg] known. The trial's stamps must increase by 1e-4..max_gap_s."""
+def filter_inputs(trial, cfg: FilterConfig, body_mass_kg: float, hybrid: HybridConfig) -> FilterInputs:
+    """:class:`FilterInputs` (B = 1) of an ankle_sim Trial, as the UKF of a hybrid with ``cfg`` and
+    ``hybrid`` sees it with the body mass ``body_mass_kg`` [kg] known. The trial's stamps must
+    increase by 1e-4..max_gap_s."""
     n = trial.n
     stamps = np.asarray(trial.stamp, float)
     steps = np.diff(stamps)
     if n < 2 or not (steps > 0).all() or (steps > cfg.max_gap_s).any():
         raise ValueError('trial stamps must increase by less than max_gap_s at every sample')
-    model = ProcessModel(cfg)
+    model = ProcessModel(cfg, (lstm_angle_error(hybrid),))
     z_lin, r_lin = np.zeros((n, N_SENSOR_LINEAR)), np.ones((n, N_SENSOR_LINEAR))
     m_lin = np.zeros((n, N_SENSOR_LINEAR), bool)
     z_tq, r_tq, m_tq = np.zeros(n), np.ones(n), np.zeros(n, bool)
-    F, u, Q = np.tile(np.eye(N_STATE), (n, 1, 1)), np.zeros((n, N_STATE)), np.zeros((n, N_STATE, N_STATE))
+    k = model.n
+    F, u, Q = np.tile(np.eye(k), (n, 1, 1)), np.zeros((n, k)), np.zeros((n, k, k))
     hi_grf = np.full(n, cfg.grf_max_n)
     grf_missing = np.zeros(n, bool)
     checks = {s: _Validator(cfg.stuck_repeats) for s in ('gyro', 'acc', 'grf', 'grf_torque')}
-    q_drop = np.ones(N_STATE)
-    q_drop[GRF_Z] = q_grf_dropout_scale
+    q_drop = np.ones(k)
+    q_drop[GRF_Z] = hybrid.q_grf_dropout_scale
     s, mass = cfg.load_share, body_mass_kg
     for i in range(n):
         imu, pub = bool(trial.imu_published[i]), bool(trial.grf_published[i])
@@ -147,7 +148,7 @@ def filter_inputs(trial, cfg: FilterConfig, body_mass_kg: float, q_grf_dropout_s
             dt = stamps[i] - stamps[i - 1]
             Fi, ui = model.transition(dt)
             F[i], u[i] = Fi, ui
-            q = q_drop if grf_missing[i] else np.ones(N_STATE)
+            q = q_drop if grf_missing[i] else np.ones(k)
             Q[i] = model.noise(dt) * np.sqrt(np.outer(q, q))
             if math.isfinite(cfg.theta_prior_density):
                 z_lin[i, 3], r_lin[i, 3], m_lin[i, 3] = cfg.theta_eq_rad, cfg.theta_prior_density / dt, True
@@ -200,12 +201,14 @@ def guarded_cholesky(A: torch.Tensor) -> torch.Tensor:
 class DiffUKF:
     """The hybrid's UKF as a differentiable torch function over batches of sequences.
 
-    ``cfg``: the hybrid's :class:`FilterConfig` (see hybrid.hybrid_filter_config).
+    ``cfg``: the hybrid's :class:`FilterConfig` (see hybrid.hybrid_filter_config); ``hybrid``: its
+    :class:`~ankle_estimator.hybrid.HybridConfig` (the LSTM angle error state).
     """
 
-    def __init__(self, cfg: FilterConfig, dtype=torch.float64):
+    def __init__(self, cfg: FilterConfig, hybrid: HybridConfig, dtype=torch.float64):
         self.cfg, self.dtype = cfg, dtype
-        n = N_STATE
+        model = ProcessModel(cfg, (lstm_angle_error(hybrid),))
+        self.n = n = model.n
         Wm, Wc, self.c = merwe_weights(n, cfg.alpha, cfg.beta, cfg.kappa)
         self.Wm = torch.as_tensor(Wm, dtype=dtype)
         self.Wc = torch.as_tensor(Wc, dtype=dtype)
@@ -215,14 +218,14 @@ class DiffUKF:
             H[j, list(_ROWS[name])] = 1.0
         self.H = torch.as_tensor(H, dtype=dtype)
         self.gate = chi2_quantile_1dof(cfg.gate_probability) if cfg.gate_probability < 1.0 else math.inf
-        lo, hi = cfg.lower_upper()
+        lo, hi = model.bounds()
         self.lo, self.hi = torch.as_tensor(lo, dtype=dtype), torch.as_tensor(hi, dtype=dtype)
-        x0, P0 = cfg.prior()
+        x0, P0 = model.prior()
         self.x0, self.P0 = torch.as_tensor(x0, dtype=dtype), torch.as_tensor(P0, dtype=dtype)
 
     def run(self, inputs: FilterInputs, z_pseudo: torch.Tensor, r_pseudo: torch.Tensor,
             m_pseudo: torch.Tensor, grad_from: int = 0):
-        """Filter all T steps from the prior; returns ``(x (B,T,5), P (B,T,5,5))`` after each step.
+        """Filter all T steps from the prior; returns ``(x (B,T,n), P (B,T,n,n))`` after each step.
 
         ``z_pseudo, r_pseudo, m_pseudo`` (B,T,2): lstm_theta and lstm_grf (value, variance,
         present), e.g. from :func:`hybrid_pseudo_measurements`. Steps before ``grad_from`` run
@@ -236,11 +239,11 @@ class DiffUKF:
         m_lin = torch.cat([torch.as_tensor(inputs.m_lin), m_pseudo.to(torch.bool)], -1)
         m_tq = torch.as_tensor(inputs.m_tq)
         present_all = torch.cat([m_lin, m_tq[..., None]], -1)
-        hi = self.hi.expand(B, T, N_STATE).clone()
+        hi = self.hi.expand(B, T, self.n).clone()
         hi[..., GRF_Z] = torch.clamp(torch.as_tensor(inputs.hi_grf, dtype=self.dtype), max=float(self.hi[GRF_Z]))
         FT = t['F'].transpose(-1, -2)
-        x = self.x0.expand(B, N_STATE).clone()
-        P = self.P0.expand(B, N_STATE, N_STATE).clone()
+        x = self.x0.expand(B, self.n).clone()
+        P = self.P0.expand(B, self.n, self.n).clone()
         in_row = torch.zeros(B, len(LINEAR_NAMES) + 1, dtype=torch.long)
         released_always = torch.tensor([name == 'theta_prior' for name in LINEAR_NAMES] + [False])
         xs, Ps = [], []

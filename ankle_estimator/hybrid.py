@@ -12,13 +12,16 @@ Per IMU sample ``t``:
 
    * ``lstm_theta``: the LSTM's ankle angle, always. It is the only absolute angle there is
      (the sensors measure only its rate), so it anchors the integrated gyro: the filter becomes
-     a complementary filter (gyro at high frequency, LSTM at low frequency).
+     a complementary filter (gyro at high frequency, LSTM at low frequency). Its error has a
+     slow part (a new user's offset, which also changes with pace), so it is modelled as
+     ``lstm_theta = theta + e + v``: ``e`` an extra UKF state (first-order Gauss-Markov,
+     ``theta_error_time_s``, ``theta_error_std_rad``), ``v`` the fast rest, white.
    * ``lstm_grf``: the LSTM's F_z (times the body weight), only while the force sensor is
      missing -- the paper's ``F~_z <- F^LSTM_z if F_z missing``.
 
 3. **Noise adaptation** (line B): the pseudo-measurements' variances are the LSTM's own
-   predicted variances, ``R_t = c * s2_t``. Their errors are correlated from sample to sample
-   (an LSTM is wrong for a while, not for one sample), which a Kalman filter would otherwise
+   predicted variances, ``R_t = c * s2_t``. What is left of their errors is still correlated
+   from sample to sample over a fraction of a second, which a Kalman filter would otherwise
    count as independent evidence at every sample; ``c = r_scale * tau_corr / dt`` inflates
    them to the information of one independent look per correlation time ``tau_corr``.
    While the force sensor is missing, Q_t of F_z is raised (``q_grf_dropout_scale``) so that
@@ -41,7 +44,8 @@ import numpy as np
 from ankle_estimator.calibration import Calibration
 from ankle_estimator.contract import G
 from ankle_estimator.filters.estimators import UnscentedKalmanFilterEstimator
-from ankle_estimator.filters.model import GRF_Z, MEASUREMENTS, N_STATE, FilterConfig
+from ankle_estimator.filters.model import (GRF_Z, MEASUREMENTS, N_STATE, THETA, FilterConfig, MarkovState,
+                                           linear_measurement, widen)
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.lstm.infer import LSTMEstimator
 
@@ -50,12 +54,16 @@ from ankle_estimator.lstm.infer import LSTMEstimator
 #: and the range of intervals it takes as they are.
 NOMINAL_DT_S = 0.005
 DT_RANGE_S = (1e-4, 0.5)
+#: Index of the LSTM angle's slow error e in the hybrid's UKF state (after the model's states).
+THETA_ERROR = N_STATE
 
 
 @dataclass
 class HybridConfig:
     """The hybrid's own tunables (the UKF's are a :class:`FilterConfig`)."""
-    theta_corr_time_s: float = 2.0      # correlation time of the LSTM's angle error [s]
+    theta_error_time_s: float = 2.0     # correlation time of the slow part e of the LSTM's angle error [s]
+    theta_error_std_rad: float = 0.03   # its stationary standard deviation [rad]
+    theta_corr_time_s: float = 0.5      # correlation time of the fast part v of that error [s]
     grf_corr_time_s: float = 0.005      # correlation time of the LSTM's F_z error [s]
     theta_r_scale: float = 1.0          # extra factor on the LSTM angle variance [1]
     grf_r_scale: float = 1.0            # extra factor on the LSTM F_z variance [1]
@@ -80,6 +88,11 @@ class HybridConfig:
                 need = ' and > 0' if lowest is None else (' and >= 0' if lowest == 0.0 else '')
                 raise ValueError(f'hybrid parameter {f.name} must be finite{need}, got {value!r}')
         return cfg
+
+
+def lstm_angle_error(cfg: HybridConfig) -> MarkovState:
+    """The slow part e of the LSTM angle's error: the extra state THETA_ERROR of the hybrid's UKF."""
+    return MarkovState(cfg.theta_error_time_s, cfg.theta_error_std_rad)
 
 
 def hybrid_filter_config(**overrides) -> FilterConfig:
@@ -118,11 +131,13 @@ class HybridEstimator:
                 (True, np.sqrt([calibration.theta_var_scale, 1.0, calibration.grf_dropout_var_scale])))}
         if body_mass_kg is not None:
             fcfg.body_mass_kg = float(body_mass_kg)
-        self.ukf = UnscentedKalmanFilterEstimator(fcfg)
-        self.ukf.register_measurement('lstm_theta', MEASUREMENTS['theta'])
-        self.ukf.register_measurement('lstm_grf', MEASUREMENTS['grf'])
+        self.ukf = UnscentedKalmanFilterEstimator(fcfg, extra_states=(lstm_angle_error(self.cfg),))
+        lstm_theta = np.zeros(self.ukf.n)
+        lstm_theta[THETA] = lstm_theta[THETA_ERROR] = 1.0
+        self.ukf.register_measurement('lstm_theta', linear_measurement(lstm_theta))
+        self.ukf.register_measurement('lstm_grf', widen(MEASUREMENTS['grf'], self.ukf.n))
         self.lstm = LSTMEstimator(model, case=case, mass=self.ukf.mass)
-        self._q_dropout = np.ones(N_STATE)
+        self._q_dropout = np.ones(self.ukf.n)
         self._q_dropout[GRF_Z] = self.cfg.q_grf_dropout_scale
         self.reset()
 

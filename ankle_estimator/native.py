@@ -62,9 +62,9 @@ def _measurement_spec(ukf: UnscentedKalmanFilterEstimator, name: str, rng):
     """A linear measurement's row (as the UKF registers it), or (a, b) for x[a] * x[b]; checked
     against the measurement function on random states."""
     fn = ukf.functions[name] if name in ukf.functions else MEASUREMENTS[PSEUDO_MEASUREMENTS[name]]
-    X = rng.normal(size=(4, ukf.cfg.prior()[0].size))
+    X = rng.normal(size=(4, ukf.n))
     if fn.linear:
-        row = np.ascontiguousarray(fn.jacobian(ukf.cfg.prior()[0]), dtype=float)
+        row = np.ascontiguousarray(fn.jacobian(ukf.model.prior()[0]), dtype=float)
         _check_same(f'measurement {name!r}', fn.h(X), X @ row)
         return row
     _check_same(f'measurement {name!r}', fn.h(X), X[:, R_COP] * X[:, GRF_Z])
@@ -74,7 +74,7 @@ def _measurement_spec(ukf: UnscentedKalmanFilterEstimator, name: str, rng):
 def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
     """Everything the C filter takes from the Python UKF estimator ``ukf``."""
     cfg, model, mass = ukf.cfg, ukf.model, ukf.mass
-    x0, P0 = cfg.prior()
+    x0, P0 = model.prior()
     n = x0.size
     rng = np.random.default_rng(0)
     torque_row = np.zeros(n)

@@ -90,7 +90,7 @@ def make_windows(model: LSTMModel, subjects, seed: int, hybrid: HybridConfig, fc
             tr = simulate_trial(cohort[s], task, speed, n_win * (WARM_S + LOSS_S), RATE_HZ,
                                 seed=int(rng.integers(2 ** 31)), faults=Faults(dropout_windows=drops))
             X = model.feature_map.from_trial(tr, tr.body_mass_kg)
-            fi = filter_inputs(tr, fcfg, tr.body_mass_kg, hybrid.q_grf_dropout_scale)
+            fi = filter_inputs(tr, fcfg, tr.body_mass_kg, hybrid)
             y = np.column_stack([tr.theta, tr.theta_dot, tr.grf_z_true])
             for w in range(n_win):
                 a, b = w * win, (w + 1) * win
@@ -105,7 +105,7 @@ class EndToEnd:
 
     def __init__(self, model: LSTMModel, hybrid: HybridConfig, fcfg, kl_lambda: float, dropout_weight: float):
         self.model, self.hybrid = model, hybrid
-        self.ukf = DiffUKF(fcfg)
+        self.ukf = DiffUKF(fcfg, hybrid)
         norm = model.output_normalization
         self.mu = torch.as_tensor(norm.mean, dtype=torch.float64)
         self.sd = torch.as_tensor(norm.std, dtype=torch.float64)

@@ -73,8 +73,8 @@ def test_forward_equals_numpy_hybrid_filter(model_path):
                 z[0, i, j], r[0, i, j] = extra[name]
                 m[0, i, j] = True
     assert m[0, :, 1].any() and not m[0, :, 1].all()
-    inputs = filter_inputs(trial, hyb.ukf.cfg, trial.body_mass_kg, hyb.cfg.q_grf_dropout_scale)
-    x, P = DiffUKF(hyb.ukf.cfg).run(inputs, torch.tensor(z), torch.tensor(r), torch.tensor(m))
+    inputs = filter_inputs(trial, hyb.ukf.cfg, trial.body_mass_kg, hyb.cfg)
+    x, P = DiffUKF(hyb.ukf.cfg, hyb.cfg).run(inputs, torch.tensor(z), torch.tensor(r), torch.tensor(m))
     scale = np.abs(x_np).max(axis=0)
     np.testing.assert_allclose(x[0].numpy() / scale, x_np / scale, rtol=0, atol=1e-6)
     np.testing.assert_allclose(P[0].numpy(), P_np, rtol=1e-6, atol=1e-9 * np.abs(P_np).max())
@@ -90,7 +90,7 @@ def test_pseudo_measurements_equal_the_hybrid(model_path):
         mean_n, logvar_n, _ = model.module(torch.as_tensor(model.feature_map.from_trial(trial), dtype=torch.float64))
     mean = mean_n * e2e.sd + e2e.mu
     var = logvar_n.exp() * e2e.var_factor
-    inputs = filter_inputs(trial, hyb.ukf.cfg, trial.body_mass_kg, 10.0)
+    inputs = filter_inputs(trial, hyb.ukf.cfg, trial.body_mass_kg, HybridConfig())
     z, r, m = hybrid_pseudo_measurements(mean[None, :, 0], var[None, :, 0], mean[None, :, 2], var[None, :, 2],
                                          inputs, HybridConfig())
     for i, extra in enumerate(fused):
@@ -103,10 +103,10 @@ def test_pseudo_measurements_equal_the_hybrid(model_path):
 def test_window_and_stack_keep_the_filter_consistent():
     cfg = hybrid_filter_config()
     trial = _trial(duration=4.0)
-    full = filter_inputs(trial, cfg, trial.body_mass_kg, 10.0)
+    full = filter_inputs(trial, cfg, trial.body_mass_kg, HybridConfig())
     w = FilterInputs.stack([full.window(100, 300), full.window(200, 400)])
-    assert w.F.shape == (2, 200, 5, 5) and w.weight.tolist() == [trial.body_mass_kg * G] * 2
-    np.testing.assert_array_equal(w.F[:, 0], np.broadcast_to(np.eye(5), (2, 5, 5)))
+    assert w.F.shape == (2, 200, 6, 6) and w.weight.tolist() == [trial.body_mass_kg * G] * 2
+    np.testing.assert_array_equal(w.F[:, 0], np.broadcast_to(np.eye(6), (2, 6, 6)))
     assert not w.Q[:, 0].any() and not w.grf_missing[0].any() and w.grf_missing[1, 100:].all()
 
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from ankle_estimator.filters import (ESTIMATORS, MEASUREMENTS, N_STATE, FastUKF, FilterConfig, MeasurementFunction,
                                      ProcessModel, make_estimator)
 from ankle_estimator.filters.kf import KalmanFilter
-from ankle_estimator.filters.model import GRF_Z, THETA, THETA_DOT
+from ankle_estimator.filters.model import GRF_Z, THETA, THETA_DOT, MarkovState, widen
 from ankle_estimator.filters.ukf import NumericalFailure, guarded_cholesky, merwe_weights
 from ankle_estimator.interface import Measurement
 
@@ -32,11 +32,13 @@ def random_spd(rng, n=N_STATE):
 
 # --- model -------------------------------------------------------------------------------------
 
+@pytest.mark.parametrize('extra', [(), (MarkovState(2.0, 0.03), MarkovState(0.2, 1.5))])
 @pytest.mark.parametrize('dt', [1e-4, 0.005, 0.037, 0.5])
-def test_discretization_equals_van_loan(dt):
-    model = ProcessModel(FilterConfig(theta_eq_rad=0.05))
+def test_discretization_equals_van_loan(dt, extra):
+    model = ProcessModel(FilterConfig(theta_eq_rad=0.05), extra)
     A, b, Qc = model.continuous()
-    n = N_STATE
+    n = model.n
+    assert n == N_STATE + len(extra)
     # Van Loan: expm([[-A, Qc], [0, A^T]] dt) -> F = M22^T, Q = F @ M12
     M = scipy.linalg.expm(np.block([[-A, Qc], [np.zeros((n, n)), A.T]]) * dt)
     F_ref = M[n:, n:].T
@@ -47,6 +49,27 @@ def test_discretization_equals_van_loan(dt):
     np.testing.assert_allclose(F, F_ref, rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(u, Aug[:n, n], rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(model.noise(dt), Q_ref, rtol=1e-7, atol=1e-15 * np.abs(Q_ref).max())
+
+
+def test_extra_states_are_stationary_gauss_markov_and_unseen_by_the_measurements():
+    extra = (MarkovState(2.0, 0.03),)
+    model = ProcessModel(FilterConfig(), extra)
+    x0, P0 = model.prior()
+    lo, hi = model.bounds()
+    assert x0[N_STATE] == 0.0 and P0[N_STATE, N_STATE] == pytest.approx(0.03 ** 2)
+    assert lo[N_STATE] == -math.inf and hi[N_STATE] == math.inf
+    F, Q = model.transition(0.3)[0], model.noise(0.3)
+    # the prior variance is stationary: F P F^T + Q = P for the extra state
+    assert F[N_STATE, N_STATE] ** 2 * 0.03 ** 2 + Q[N_STATE, N_STATE] == pytest.approx(0.03 ** 2, rel=1e-12)
+    assert not F[N_STATE, :N_STATE].any() and not Q[N_STATE, :N_STATE].any()
+    X = np.random.default_rng(0).normal(size=(3, model.n))
+    for name, fn in MEASUREMENTS.items():
+        wide = widen(fn, model.n)
+        np.testing.assert_allclose(wide.h(X), fn.h(X[:, :N_STATE]))
+        assert wide.jacobian(X[0])[N_STATE] == 0.0
+        np.testing.assert_allclose(wide.jacobian(X[0])[:N_STATE], fn.jacobian(X[0, :N_STATE]))
+    with pytest.raises(ValueError, match='extra state'):
+        ProcessModel(FilterConfig(), (MarkovState(0.0, 0.03),))
 
 
 def test_pure_integral_when_leak_disabled():

@@ -8,7 +8,8 @@ from ankle_estimator import metrics
 from ankle_estimator.calibration import Calibration, CalibrationError, calibrate, with_dropouts
 from ankle_estimator.factory import make_estimator
 from ankle_estimator.filters.estimators import measurements_from_trial
-from ankle_estimator.hybrid import HybridConfig, HybridEstimator
+from ankle_estimator.filters.model import THETA
+from ankle_estimator.hybrid import THETA_ERROR, HybridConfig, HybridEstimator
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
@@ -123,6 +124,28 @@ def test_with_dropouts_removes_force_in_windows(walk):
     missing = np.array([m.grf_z is None for m in dropped])
     assert missing.mean() == pytest.approx(1.0 / 7.0, abs=0.01)   # [3, 4) s of 7 s
     assert all(m.gyro_y is not None for m in dropped)
+
+
+def test_a_slow_lstm_angle_error_goes_to_the_error_state_not_to_the_angle(walk):
+    """lstm_theta = theta + e + v: a constant error added to the LSTM angle moves the angle only
+    partly (the population prior and e take shares of it); without room for e (a tiny std) the
+    angle moves more."""
+    _, ms = walk
+    shifts = {}
+    for std in (0.03, 1e-4):
+        states = []
+        for offset in (0.0, 0.05):
+            est = HybridEstimator(config=HybridConfig(theta_error_std_rad=std, theta_offset_rad=offset))
+            x = []
+            for m in ms[:3200]:
+                est.step(m)
+                x.append(est.ukf.state[0])
+            states.append(np.mean(x[-1600:], axis=0))      # the mean state over the last 8 s
+        shifts[std] = states[1] - states[0]
+    moved, moved_without_e = shifts[0.03][THETA], shifts[1e-4][THETA]
+    assert 0.0 < moved < moved_without_e <= 0.05 + 1e-3
+    assert 0.01 < shifts[0.03][THETA_ERROR] <= 0.05 - moved   # e takes a good part of the rest
+    assert abs(shifts[1e-4][THETA_ERROR]) < 1e-3
 
 
 def test_population_angle_prior_without_calibration_drift_variance_with_it(walk):

@@ -26,7 +26,7 @@ variances and a Q_t scale per step; that is how the hybrid LSTM-UKF builds on th
 """
 import math
 from statistics import NormalDist
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -35,8 +35,8 @@ from ankle_estimator.interface import Estimate, Measurement
 
 from .ekf import ExtendedKalmanFilter
 from .kf import KalmanFilter
-from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, N_STATE, FilterConfig, MeasurementFunction, ProcessModel,
-                    ankle_torque)
+from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, FilterConfig, MarkovState, MeasurementFunction, ProcessModel,
+                    ankle_torque, widen)
 from .ukf import NumericalFailure, QScale, make_ukf
 
 def chi2_quantile_1dof(p: float) -> float:
@@ -46,22 +46,29 @@ def chi2_quantile_1dof(p: float) -> float:
 
 
 class FilterEstimator:
-    """Shared machinery of the KF, EKF and UKF estimators (see module docstring)."""
+    """Shared machinery of the KF, EKF and UKF estimators (see module docstring).
+
+    ``config``: a :class:`FilterConfig` (or keyword overrides of its defaults); ``extra_states``:
+    :class:`~ankle_estimator.filters.model.MarkovState` s appended to the model's state (the
+    hybrid's LSTM angle error), ``n`` states in all.
+    """
     name = 'filter'
 
-    def __init__(self, config: Optional[FilterConfig] = None, **overrides):
+    def __init__(self, config: Optional[FilterConfig] = None, extra_states: Sequence[MarkovState] = (),
+                 **overrides):
         if config is None:
             config = FilterConfig.from_dict(overrides)
         elif overrides:
             raise ValueError('give either a FilterConfig or keyword overrides, not both')
         config.validate()
         self.cfg = config
-        self.model = ProcessModel(config)
-        self.functions: Dict[str, MeasurementFunction] = dict(MEASUREMENTS)
+        self.model = ProcessModel(config, extra_states)
+        self.n = self.model.n
+        self.functions: Dict[str, MeasurementFunction] = {k: widen(fn, self.n) for k, fn in MEASUREMENTS.items()}
         p = config.gate_probability
         self.gate = chi2_quantile_1dof(p) if p < 1.0 else np.inf
         self.mass = BodyMassEstimator(config.body_mass_kg, config.prior_body_mass_kg)
-        self._lo, self._hi = config.lower_upper()
+        self._lo, self._hi = self.model.bounds()
         self.core = None
         self.reset()
 
@@ -73,12 +80,13 @@ class FilterEstimator:
         raise NotImplementedError
 
     def register_measurement(self, name: str, fn: MeasurementFunction) -> None:
-        """Add a named (pseudo-)measurement for :meth:`step_with` (kept across re-inits)."""
+        """Add a named (pseudo-)measurement of the ``n`` states for :meth:`step_with` (kept
+        across re-inits)."""
         self.functions[name] = fn
         self._register(name, fn)
 
     def _init_core(self, keep_sensor_state: bool) -> None:
-        x0, P0 = self.cfg.prior()
+        x0, P0 = self.model.prior()
         if keep_sensor_state and self.core is not None and np.isfinite(self.core.x[GYRO_BIAS]) \
                 and np.isfinite(self.core.P[GYRO_BIAS, GYRO_BIAS]):
             x0[GYRO_BIAS], P0[GYRO_BIAS, GYRO_BIAS] = self.core.x[GYRO_BIAS], self.core.P[GYRO_BIAS, GYRO_BIAS]
@@ -285,7 +293,7 @@ class FilterEstimator:
 
     @property
     def state(self) -> Tuple[np.ndarray, np.ndarray]:
-        """(x, P) of the full state (model.STATE_NAMES), copies."""
+        """(x, P) of the full state (model.STATE_NAMES, then the extra states), copies."""
         return self.core.x.copy(), self.core.P.copy()
 
 
@@ -299,7 +307,7 @@ class KalmanFilterEstimator(FilterEstimator):
 
     def _register(self, name, fn):
         """Linear measurements as they are; a nonlinear one is linearized once, at the prior."""
-        self.core.register(name, fn.jacobian(self.cfg.prior()[0]))
+        self.core.register(name, fn.jacobian(self.model.prior()[0]))
 
     def _add_torque(self, add, torque, grf):
         cfg = self.cfg
@@ -326,11 +334,11 @@ class UnscentedKalmanFilterEstimator(FilterEstimator):
 
     def _make_core(self, x0, P0):
         cfg = self.cfg
-        return make_ukf(cfg.ukf_backend, N_STATE, self.model.f, self.model.noise, x0, P0,
+        return make_ukf(cfg.ukf_backend, self.n, self.model.f, self.model.noise, x0, P0,
                         cfg.alpha, cfg.beta, cfg.kappa, transition=self.model.transition)
 
     def _register(self, name, fn):
-        self.core.register(name, fn.h, fn.jacobian(self.cfg.prior()[0]) if fn.linear else None)
+        self.core.register(name, fn.h, fn.jacobian(self.model.prior()[0]) if fn.linear else None)
 
 
 ESTIMATORS = {cls.name: cls for cls in (KalmanFilterEstimator, ExtendedKalmanFilterEstimator,

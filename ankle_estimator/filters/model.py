@@ -59,16 +59,29 @@ Measurements (scalar, each optional at each step; ``MEASUREMENTS`` maps name -> 
   upper bound ``F_z <= m*acc_z`` (F_other >= 0) applied with the physical bounds while the force
   sensor is missing (informative in flight phases, where acc_z ~ 0).
 * ``theta``: an absolute angle (no sensor here; the hybrid's LSTM pseudo-measurement).
+
+Extra states: a user of the model may append first-order Gauss-Markov states
+(:class:`MarkovState`, ``x' = -x/T + w``, zero mean, stationary standard deviation sigma) for
+errors that are correlated in time, e.g. the slow part of the LSTM angle's error in the hybrid.
+:class:`ProcessModel` then covers the longer state (``n``, its ``prior`` and ``bounds``) and
+:func:`widen` lifts the measurement functions to it (they do not see the extra states).
 """
 import math
 from dataclasses import dataclass, fields
-from typing import Callable, Dict, NamedTuple
+from typing import Callable, Dict, NamedTuple, Sequence
 
 import numpy as np
 
 STATE_NAMES = ('theta', 'theta_dot', 'grf_z', 'gyro_bias', 'r_cop')
 N_STATE = len(STATE_NAMES)
 THETA, THETA_DOT, GRF_Z, GYRO_BIAS, R_COP = range(N_STATE)
+
+
+class MarkovState(NamedTuple):
+    """An extra state ``x' = -x/time_s + w`` (first-order Gauss-Markov, zero mean), with the
+    stationary standard deviation ``std`` (its prior, too)."""
+    time_s: float     # correlation time T [s]
+    std: float        # stationary standard deviation sigma [unit of the state]
 
 
 @dataclass
@@ -206,11 +219,17 @@ def _decay_integral(rate: float, dt: float) -> float:
 
 class ProcessModel:
     """Exact discretization of the linear continuous model described in the module docstring:
-    ``x_{k+1} = F(dt) x_k + u(dt) + w``, ``w ~ N(0, Q(dt))``.
+    ``x_{k+1} = F(dt) x_k + u(dt) + w``, ``w ~ N(0, Q(dt))``, over the ``n = N_STATE +
+    len(extra)`` states: the model's own, then the :class:`MarkovState` s ``extra``.
     """
 
-    def __init__(self, cfg: FilterConfig):
+    def __init__(self, cfg: FilterConfig, extra: Sequence[MarkovState] = ()):
         self.cfg = cfg
+        self.extra = tuple(MarkovState(float(e.time_s), float(e.std)) for e in extra)
+        for e in self.extra:
+            if not (e.time_s > 0 and math.isfinite(e.time_s) and e.std > 0 and math.isfinite(e.std)):
+                raise ValueError(f'an extra state needs a finite time_s > 0 and std > 0, got {e}')
+        self.n = N_STATE + len(self.extra)
         self.a = 1.0 / cfg.theta_leak_time_s      # leak rate [1/s] (0 for inf)
         self.c = 1.0 / cfg.theta_dot_time_s       # rate reversion [1/s]
         self.d = 1.0 / cfg.r_cop_time_s           # lever-arm reversion [1/s]
@@ -226,15 +245,34 @@ class ProcessModel:
 
     def continuous(self) -> tuple:
         """(A, b, Qc): x' = A x + b + w, E[w w^T] = Qc delta(t). For tests and documentation."""
-        cfg, n = self.cfg, N_STATE
+        cfg, n = self.cfg, self.n
         A = np.zeros((n, n))
         A[THETA, THETA], A[THETA, THETA_DOT] = -self.a, 1.0
         A[THETA_DOT, THETA_DOT] = -self.c
         A[R_COP, R_COP] = -self.d
         b = np.zeros(n)
         b[THETA], b[R_COP] = self.a * cfg.theta_eq_rad, self.d * cfg.r_cop_mean_m
-        Qc = np.diag([cfg.q_theta, cfg.q_theta_dot, cfg.q_grf, cfg.q_gyro_bias, cfg.q_r_cop])
+        Qc = np.diag([cfg.q_theta, cfg.q_theta_dot, cfg.q_grf, cfg.q_gyro_bias, cfg.q_r_cop]
+                     + [2.0 * e.std ** 2 / e.time_s for e in self.extra])
+        for i, e in enumerate(self.extra, N_STATE):
+            A[i, i] = -1.0 / e.time_s
         return A, b, Qc
+
+    def prior(self) -> tuple:
+        """(x0, P0) over all n states: FilterConfig.prior, then 0 and std^2 per extra state."""
+        x0, P0 = self.cfg.prior()
+        if not self.extra:
+            return x0, P0
+        P = np.zeros((self.n, self.n))
+        P[:N_STATE, :N_STATE] = P0
+        P[N_STATE:, N_STATE:] = np.diag([e.std ** 2 for e in self.extra])
+        return np.r_[x0, np.zeros(len(self.extra))], P
+
+    def bounds(self) -> tuple:
+        """(lo, hi) over all n states: FilterConfig.lower_upper, unbounded extra states."""
+        lo, hi = self.cfg.lower_upper()
+        k = len(self.extra)
+        return np.r_[lo, np.full(k, -math.inf)], np.r_[hi, np.full(k, math.inf)]
 
     def transition(self, dt: float) -> tuple:
         """(F, u) of the affine map over ``dt`` seconds (dt >= 0). Do not modify the arrays."""
@@ -247,12 +285,14 @@ class ProcessModel:
     def _transition(self, dt: float) -> tuple:
         a, c, d, cfg = self.a, self.c, self.d, self.cfg
         ea, ec, ed = math.exp(-a * dt), math.exp(-c * dt), math.exp(-d * dt)
-        F = np.eye(N_STATE)
+        F = np.eye(self.n)
         F[THETA, THETA] = ea
         F[THETA, THETA_DOT] = (ec - ea) / (a - c)
         F[THETA_DOT, THETA_DOT] = ec
         F[R_COP, R_COP] = ed
-        u = np.zeros(N_STATE)
+        for i, e in enumerate(self.extra, N_STATE):
+            F[i, i] = math.exp(-dt / e.time_s)
+        u = np.zeros(self.n)
         u[THETA] = cfg.theta_eq_rad * (1.0 - ea)
         u[R_COP] = cfg.r_cop_mean_m * (1.0 - ed)
         return F, u
@@ -260,7 +300,7 @@ class ProcessModel:
     def _noise(self, dt: float) -> np.ndarray:
         a, c, d, cfg = self.a, self.c, self.d, self.cfg
         E = _decay_integral
-        Q = np.zeros((N_STATE, N_STATE))
+        Q = np.zeros((self.n, self.n))
         qv = cfg.q_theta_dot
         Q[THETA, THETA] = (cfg.q_theta * E(2 * a, dt)
                            + qv * (E(2 * c, dt) - 2 * E(a + c, dt) + E(2 * a, dt)) / (a - c) ** 2)
@@ -269,6 +309,8 @@ class ProcessModel:
         Q[GRF_Z, GRF_Z] = cfg.q_grf * dt
         Q[GYRO_BIAS, GYRO_BIAS] = cfg.q_gyro_bias * dt
         Q[R_COP, R_COP] = cfg.q_r_cop * E(2 * d, dt)
+        for i, e in enumerate(self.extra, N_STATE):
+            Q[i, i] = e.std ** 2 * -math.expm1(-2.0 * dt / e.time_s)
         return Q
 
     def f(self, X: np.ndarray, dt: float) -> np.ndarray:
@@ -294,6 +336,16 @@ def linear_measurement(row) -> MeasurementFunction:
     """``z = row . x`` as a :class:`MeasurementFunction`."""
     row = np.asarray(row, dtype=float)
     return MeasurementFunction(h=lambda X: X @ row, jacobian=lambda x: row.copy(), linear=True)
+
+
+def widen(fn: MeasurementFunction, n: int) -> MeasurementFunction:
+    """``fn`` (of the N_STATE model states) as a function of ``n >= N_STATE`` states (the extra
+    states do not enter it)."""
+    if n == N_STATE:
+        return fn
+    if fn.linear:
+        return linear_measurement(np.r_[fn.jacobian(np.zeros(N_STATE)), np.zeros(n - N_STATE)])
+    return fn._replace(jacobian=lambda x: np.r_[fn.jacobian(x[:N_STATE]), np.zeros(n - N_STATE)])
 
 
 def _unit(i: int) -> np.ndarray:
