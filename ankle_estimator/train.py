@@ -350,7 +350,8 @@ def parse_args(argv=None):
                         'out (writes lstm_case<C>_loso.json)')
     p.add_argument('--folds', type=int, default=0,
                    help='loso: hold out only the first N subjects (default all)')
-    p.add_argument('--subjects', type=int, default=13, help='cohort size (default 13)')
+    p.add_argument('--subjects', type=int, default=26,
+                   help="training cohort size: the paper's 13 subjects, then more of the same cohort (default 26)")
     p.add_argument('--test-subjects', type=int, default=4,
                    help='subject mode: also test on N new subjects (cohort seed 1; default 4)')
     p.add_argument('--calibration-subjects', type=int, default=3,
