@@ -19,7 +19,7 @@ import functools
 import math
 import sys
 import time
-from typing import Optional
+from typing import Dict, Optional, Tuple
 
 import rclpy
 from rclpy.node import Node
@@ -238,16 +238,13 @@ class HybridNode(Node):
         if not self._sim_time:
             self._lat_stats.record_ns(max(time.time_ns() - (sec * 1_000_000_000 + nanosec), 0))
 
-    def warn_unmatched_params_files(self, args) -> None:
-        """Warn about a ``--params-file`` with no section for this node (e.g. the key is
-        ``hybrid_node:`` but the node was renamed with ``-r __node:=other``)."""
+    def warn_unmatched_params_files(self, params_files: Dict[str, dict]) -> None:
+        """Warn about a ``--params-file`` ({path: its content}) with no section for this node
+        (e.g. the key is ``hybrid_node:`` but the node was renamed with ``-r __node:=other``)."""
         fq_name = self.get_fully_qualified_name()     # a bare name matches in / only
         names = {fq_name, fq_name.lstrip('/')}
-        for flag, path in zip(args, args[1:]):
-            if flag != '--params-file':
-                continue
-            with open(path, encoding='utf-8') as f:
-                keys = list(yaml.safe_load(f))
+        for path, content in params_files.items():
+            keys = list(content)
             if not any(k in names or '*' in k for k in map(str, keys)):
                 self.get_logger().warning(
                     f'{path} has no section for node {fq_name} (keys: '
@@ -337,8 +334,10 @@ class HybridNode(Node):
         return statuses
 
 
-def params_file_problem(args) -> Optional[str]:
-    """One line if a ``--params-file`` in ``args`` is missing or not YAML, else None."""
+def read_params_files(args) -> Tuple[Dict[str, dict], Optional[str]]:
+    """The ``--params-file`` s in ``args``, parsed ({path: mapping}), and None; or ({}, one line
+    naming the first that is missing or not a YAML mapping)."""
+    files = {}
     for flag, path in zip(args, args[1:]):
         if flag != '--params-file':
             continue
@@ -346,12 +345,13 @@ def params_file_problem(args) -> Optional[str]:
             with open(path, encoding='utf-8') as f:
                 content = yaml.safe_load(f)
         except OSError as exc:
-            return f'--params-file {path}: {exc.strerror}'
+            return {}, f'--params-file {path}: {exc.strerror}'
         except yaml.YAMLError as exc:
-            return f'--params-file {path}: not valid YAML: {one_line(exc)}'
+            return {}, f'--params-file {path}: not valid YAML: {one_line(exc)}'
         if not isinstance(content, dict):
-            return f'--params-file {path}: expected a mapping of node names to ros__parameters'
-    return None
+            return {}, f'--params-file {path}: expected a mapping of node names to ros__parameters'
+        files[path] = content
+    return files, None
 
 
 def main(argv=None) -> int:
@@ -364,7 +364,7 @@ def main(argv=None) -> int:
     if ours:
         print(f'{NODE_NAME}: unexpected argument {ours[0]!r} (see --help)', file=sys.stderr)
         return 2
-    problem = params_file_problem(args)
+    params_files, problem = read_params_files(args)
     if problem:
         print(f'{NODE_NAME}: {problem}', file=sys.stderr)
         return 2
@@ -382,7 +382,7 @@ def main(argv=None) -> int:
                 print(f'{NODE_NAME}: {one_line(exc)}', file=sys.stderr)
                 return 2
             raise
-        node.warn_unmatched_params_files(args)
+        node.warn_unmatched_params_files(params_files)
         executor = make_executor(node, kind=node.config.executor)
         while not stop:
             executor.spin_once(timeout_sec=0.1)

@@ -2,8 +2,10 @@
 neither the training cohort nor the test set of docs/results.md, ``seed=1000``).
 
 1. ``prior``: the uncalibrated hybrid with and without the UKF's weak pull of the angle toward
-   the population's equilibrium angle (``theta_prior_density``), beside ukf and lstm: 6 subjects x
-   30 s walks at 1-6 km/h, 200 Hz, force dropouts at 10-13 s and 22-25 s; NRMSE (%) after 3 s.
+   the population's equilibrium angle (``theta_prior_density``), and without the LSTM angle
+   error state (its error taken as white, inflated to 2 s, as before that state), beside ukf and
+   lstm: 6 subjects x 30 s walks at 1-6 km/h, 200 Hz, force dropouts at 10-13 s and 22-25 s;
+   NRMSE (%) after 3 s.
 2. ``drift``: the calibrated hybrid's residual angle offset away from its calibration walk (40 s at
    3 km/h): 8 subjects x 15 s walks at 1-6 km/h; its RMS is ``calibration_drift_std_rad``;
    the 95 % interval coverage with that value and without it.
@@ -28,7 +30,8 @@ SPEEDS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 
 def scores(estimator, trial, warm_s):
     """(angle NRMSE, offset-free NRMSE, F_z NRMSE sensor on, in dropout [%], mean angle error
-    [rad], angle 95 % coverage) of ``estimator`` on ``trial`` after ``warm_s``."""
+    [rad], angle 95 % coverage) of ``estimator`` (reset first) on ``trial`` after ``warm_s``."""
+    estimator.reset()
     out = [estimator.step(m) for m in measurements_from_trial(trial)]
     warm, drop = trial.t > warm_s, ~trial.grf_published
     err = (np.array([e.theta for e in out]) - trial.theta)[warm]
@@ -45,14 +48,17 @@ def scores(estimator, trial, warm_s):
 def prior():
     variants = {'ukf': ('ukf', {}), 'lstm': ('lstm', {}),
                 'hybrid, no angle prior': ('hybrid', {'theta_prior_density': np.inf}),
-                'hybrid (default, prior 0.005)': ('hybrid', {})}
+                'hybrid, no angle error state': ('hybrid', {'theta_error_std_rad': 1e-4,
+                                                            'theta_corr_time_s': 2.0}),
+                'hybrid (default)': ('hybrid', {})}
+    estimators = {label: make_estimator(name, **over) for label, (name, over) in variants.items()}
     rows = {k: {v: [] for v in SPEEDS} for k in variants}
     for subject in range(6):
         for speed in SPEEDS:
             trial = simulate_trial(get_subject(subject, seed=SEED), 'walk', speed, 30.0, 200.0,
                                    seed=11 + subject, faults=Faults(dropout_windows=[(10, 13), (22, 25)]))
-            for label, (name, over) in variants.items():
-                rows[label][speed].append(scores(make_estimator(name, **over), trial, 3.0))
+            for label, estimator in estimators.items():
+                rows[label][speed].append(scores(estimator, trial, 3.0))
     print('| estimator | speed [km/h] | angle | angle offset-free | F_z sensor on | F_z in dropout |')
     print('|---|---|---|---|---|---|')
     for label, by_speed in rows.items():
@@ -68,11 +74,13 @@ def drift():
         walk = simulate_trial(subj, 'walk', 3.0, 40.0, 200.0, seed=100 + subject)
         cal = calibrate(lambda c: make_estimator('hybrid', calibration=c),
                         measurements_from_trial(walk), walk.theta, walk.grf_z_true)
+        calibrated = {key: make_estimator('hybrid', calibration=cal, **over)
+                      for key, over in ((0.0, {'calibration_drift_std_rad': 0.0}), ('default', {}))}
         for speed in SPEEDS:
             trial = simulate_trial(subj, 'walk', speed, 15.0, 200.0, seed=200 + subject + int(speed),
                                    faults=Faults(dropout_windows=[(5, 6), (10, 11)]))
-            for key, over in ((0.0, {'calibration_drift_std_rad': 0.0}), ('default', {})):
-                s = scores(make_estimator('hybrid', calibration=cal, **over), trial, 2.0)
+            for key, estimator in calibrated.items():
+                s = scores(estimator, trial, 2.0)
                 coverage[key].append(s[5])
             offsets.append(s[4])
     print(f'residual angle offset after calibration, RMS over {len(offsets)} walks: '
