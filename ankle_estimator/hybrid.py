@@ -71,7 +71,7 @@ class HybridConfig:
     theta_offset_rad: float = 0.0       # added to the LSTM angle (per-user calibration) [rad]
     min_variance_theta: float = 1e-6    # floor of the LSTM angle variance [rad^2]
     min_variance_grf_bw: float = 1e-6   # floor of the LSTM F_z variance [BW^2]
-    calibration_drift_std_rad: float = 0.009  # calibrated: drift of the angle offset away from
+    calibration_drift_std_rad: float = 0.007  # calibrated: drift of the angle offset away from
     #                                           the calibration walk's speed and task [rad]
 
     @classmethod
