@@ -48,6 +48,7 @@ from ankle_estimator.filters.model import (GRF_Z, MEASUREMENTS, N_STATE, THETA, 
                                            linear_measurement, widen)
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.lstm.infer import LSTMEstimator
+from ankle_estimator.lstm.io import LSTMModel, default_model_path, load_model
 
 
 #: The sample interval [s] the variance inflation assumes when the real one is unknown or absurd,
@@ -107,9 +108,12 @@ def hybrid_filter_config(**overrides) -> FilterConfig:
 class HybridEstimator:
     """'hybrid': the LSTM-UKF of the module docstring, behind the Estimator protocol.
 
-    ``model``: an LSTM model path (default: the shipped model of ``case``); ``body_mass_kg``:
-    the user's mass, or None to estimate it online from the force sensor (one estimator, fed by
-    the UKF, shared with the LSTM's force scaling).
+    ``model``: an LSTM model path or :class:`~ankle_estimator.lstm.io.LSTMModel` (default: the
+    shipped model of ``case``); ``body_mass_kg``: the user's mass, or None to estimate it online
+    from the force sensor (one estimator, fed by the UKF, shared with the LSTM's force scaling;
+    until it has converged, and with no force sensor at all, it is the filter config's
+    ``prior_body_mass_kg``, by default the mean of the LSTM's training cohort, whose body
+    weights the LSTM's forces are in).
     """
     name = 'hybrid'
 
@@ -131,12 +135,16 @@ class HybridEstimator:
                 (True, np.sqrt([calibration.theta_var_scale, 1.0, calibration.grf_dropout_var_scale])))}
         if body_mass_kg is not None:
             fcfg.body_mass_kg = float(body_mass_kg)
+        lstm_model = model if isinstance(model, LSTMModel) else load_model(
+            default_model_path(case) if model is None else model)
+        if fcfg.prior_body_mass_kg is None:
+            fcfg.prior_body_mass_kg = float(lstm_model.meta['body_mass']['training_mean_kg'])
         self.ukf = UnscentedKalmanFilterEstimator(fcfg, extra_states=(lstm_angle_error(self.cfg),))
         lstm_theta = np.zeros(self.ukf.n)
         lstm_theta[THETA] = lstm_theta[THETA_ERROR] = 1.0
         self.ukf.register_measurement('lstm_theta', linear_measurement(lstm_theta))
         self.ukf.register_measurement('lstm_grf', widen(MEASUREMENTS['grf'], self.ukf.n))
-        self.lstm = LSTMEstimator(model, case=case, mass=self.ukf.mass)
+        self.lstm = LSTMEstimator(lstm_model, case=case, mass=self.ukf.mass)
         self._q_dropout = np.ones(self.ukf.n)
         self._q_dropout[GRF_Z] = self.cfg.q_grf_dropout_scale
         self.reset()

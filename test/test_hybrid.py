@@ -1,5 +1,6 @@
 """The hybrid LSTM-UKF and per-user calibration on simulated walks of subjects the model never saw."""
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -146,6 +147,22 @@ def test_a_slow_lstm_angle_error_goes_to_the_error_state_not_to_the_angle(walk):
     assert 0.0 < moved < moved_without_e <= 0.05 + 1e-3
     assert 0.01 < shifts[0.03][THETA_ERROR] <= 0.05 - moved   # e takes a good part of the rest
     assert abs(shifts[1e-4][THETA_ERROR]) < 1e-3
+
+
+def test_without_a_force_sensor_the_hybrid_weighs_the_user_as_its_lstm_does(walk):
+    """Case II (no force sensor): the body mass stays at its prior, which for the hybrid is the
+    LSTM's training-cohort mean (the LSTM's force unit), as for the LSTM alone; so the hybrid's
+    F_z is about the LSTM's, not scaled by another population mass."""
+    trial, ms = walk
+    no_grf = [replace(m, grf_z=None, grf_x=None, grf_torque_y=None) for m in ms]
+    hybrid, lstm = make_estimator('hybrid', input_case='II'), make_estimator('lstm', input_case='II')
+    warm = trial.t > 3.0
+    f_h = np.array([hybrid.step(m).grf_z for m in no_grf])
+    f_l = np.array([lstm.step(m).grf_z for m in no_grf])
+    assert hybrid.body_mass_source == lstm.body_mass_source == 'prior'
+    assert hybrid.body_mass_kg == pytest.approx(lstm.body_mass_kg) != pytest.approx(70.0)
+    err_h, err_l = (metrics.nrmse_pct(trial.grf_z_true, f, warm) for f in (f_h, f_l))
+    assert err_h < 1.1 * err_l + 0.3
 
 
 def test_population_angle_prior_without_calibration_drift_variance_with_it(walk):

@@ -35,8 +35,8 @@ from ankle_estimator.interface import Estimate, Measurement
 
 from .ekf import ExtendedKalmanFilter
 from .kf import KalmanFilter
-from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, FilterConfig, MarkovState, MeasurementFunction, ProcessModel,
-                    ankle_torque, widen)
+from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, POPULATION_MASS_KG, FilterConfig, MarkovState,
+                    MeasurementFunction, ProcessModel, ankle_torque, widen)
 from .ukf import NumericalFailure, QScale, make_ukf
 
 def chi2_quantile_1dof(p: float) -> float:
@@ -67,7 +67,8 @@ class FilterEstimator:
         self.functions: Dict[str, MeasurementFunction] = {k: widen(fn, self.n) for k, fn in MEASUREMENTS.items()}
         p = config.gate_probability
         self.gate = chi2_quantile_1dof(p) if p < 1.0 else np.inf
-        self.mass = BodyMassEstimator(config.body_mass_kg, config.prior_body_mass_kg)
+        prior_mass = POPULATION_MASS_KG if config.prior_body_mass_kg is None else config.prior_body_mass_kg
+        self.mass = BodyMassEstimator(config.body_mass_kg, prior_mass)
         self._lo, self._hi = self.model.bounds()
         self.core = None
         self.reset()

@@ -73,6 +73,8 @@ from typing import Callable, Dict, NamedTuple, Sequence
 import numpy as np
 
 STATE_NAMES = ('theta', 'theta_dot', 'grf_z', 'gyro_bias', 'r_cop')
+#: The body mass the filters assume until their online estimate has converged [kg].
+POPULATION_MASS_KG = 70.0
 N_STATE = len(STATE_NAMES)
 THETA, THETA_DOT, GRF_Z, GYRO_BIAS, R_COP = range(N_STATE)
 
@@ -116,7 +118,8 @@ class FilterConfig:
     acc_bound_sigmas: float = 3.0       # margin of the F_z <= m*acc_z bound [acc_std*m units]
     # --- body mass -----------------------------------------------------------------------------
     body_mass_kg: float = None          # None = estimate online from grf_z / acc_z
-    prior_body_mass_kg: float = 70.0    # used until the online estimate has converged [kg]
+    prior_body_mass_kg: float = None    # used until the online estimate has converged [kg]; None =
+    #                                     POPULATION_MASS_KG, or for the hybrid its LSTM's training-cohort mean
     # --- prior (initial state and its standard deviations) -------------------------------------
     prior_std: tuple = (0.15, 1.0, 600.0, 0.02, 0.08)   # per state, units of STATE_NAMES
     # --- physical bounds, enforced after every step --------------------------------------------
@@ -159,7 +162,7 @@ class FilterConfig:
         """Raise ValueError naming the first parameter that makes no sense."""
         for f in fields(self):
             value, default = getattr(self, f.name), f.default
-            if f.name == 'body_mass_kg':
+            if f.name in ('body_mass_kg', 'prior_body_mass_kg'):
                 ok = value is None or _is_number(value)
             elif isinstance(default, tuple):
                 ok = isinstance(value, tuple) and len(value) == len(default) and all(map(_is_number, value))
@@ -170,10 +173,11 @@ class FilterConfig:
             if not ok:
                 raise ValueError(f'filter parameter {f.name} has the wrong type or shape: {value!r}')
         positive = ('theta_prior_density', 'theta_dot_time_s', 'r_cop_time_s', 'theta_leak_time_s', 'gyro_std',
-                    'acc_std', 'grf_std', 'grf_torque_std', 'load_share_std', 'prior_body_mass_kg',
+                    'acc_std', 'grf_std', 'grf_torque_std', 'load_share_std',
                     'max_gap_s', 'max_backstep_s', 'alpha', 'theta_dot_max', 'grf_max_n', 'gyro_bias_max',
                     'stuck_repeats')
-        for name in positive + ('body_mass_kg',) * (self.body_mass_kg is not None):
+        optional = tuple(name for name in ('body_mass_kg', 'prior_body_mass_kg') if getattr(self, name) is not None)
+        for name in positive + optional:
             if not getattr(self, name) > 0:
                 raise ValueError(f'filter parameter {name} must be > 0, got {getattr(self, name)!r}')
         for name in ('q_theta', 'q_theta_dot', 'q_grf', 'q_gyro_bias', 'q_r_cop', 'gate_max_consecutive'):

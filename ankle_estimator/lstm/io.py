@@ -158,6 +158,8 @@ def _check_meta(meta: dict):
                          f'{len(OUTPUTS)} outputs')
     if not float(meta['rate_hz']) > 0:
         raise ValueError('rate_hz must be > 0')
+    if not float(meta['body_mass']['training_mean_kg']) > 0:
+        raise ValueError('body_mass.training_mean_kg must be > 0')
 
 
 def load_model(path) -> LSTMModel:
