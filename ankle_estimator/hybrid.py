@@ -45,7 +45,7 @@ from ankle_estimator.calibration import Calibration
 from ankle_estimator.contract import G
 from ankle_estimator.filters.estimators import UnscentedKalmanFilterEstimator
 from ankle_estimator.filters.model import (GRF_Z, MEASUREMENTS, N_STATE, THETA, FilterConfig, MarkovState,
-                                           linear_measurement, widen)
+                                           linear_measurement, reject_unknown_fields, widen)
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.lstm.infer import LSTMEstimator
 from ankle_estimator.lstm.io import LSTMModel, default_model_path, load_model
@@ -77,10 +77,9 @@ class HybridConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> 'HybridConfig':
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown hybrid parameter(s): {", ".join(unknown)}')
+        """Build from a mapping; unknown keys and values that are not finite and > 0 (>= 0 for
+        the drift, any finite offset) raise ValueError naming them."""
+        reject_unknown_fields(cls, values, 'hybrid')
         cfg = cls(**values)
         for f in fields(cls):
             value = float(getattr(cfg, f.name))

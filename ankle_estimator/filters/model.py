@@ -150,10 +150,7 @@ class FilterConfig:
     @classmethod
     def from_dict(cls, values: dict) -> 'FilterConfig':
         """Build from a mapping (e.g. node parameters); unknown keys raise ValueError naming them."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown filter parameter(s): {", ".join(unknown)}')
+        reject_unknown_fields(cls, values, 'filter')
         cfg = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
         cfg.validate()
         return cfg
@@ -209,6 +206,13 @@ class FilterConfig:
         hi = np.array([self.theta_bounds_rad[1], self.theta_dot_max, self.grf_max_n, self.gyro_bias_max,
                        self.r_cop_bounds_m[1]])
         return lo, hi
+
+
+def reject_unknown_fields(cls, values: dict, what: str) -> None:
+    """ValueError naming the keys of ``values`` that are no field of the dataclass ``cls``."""
+    unknown = sorted(set(values) - {f.name for f in fields(cls)})
+    if unknown:
+        raise ValueError(f'unknown {what} parameter(s): {", ".join(unknown)}')
 
 
 def _is_number(value) -> bool:
