@@ -16,11 +16,14 @@ BACKENDS = ('native', 'python')
 
 def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] = None,
                    calibration=None, body_mass_kg: Optional[float] = None,
-                   backend: str = 'native', **config) -> Estimator:
+                   backend: str = 'native', grf_model_path: Optional[str] = None, **config) -> Estimator:
     """A new estimator ``name`` (hybrid | ukf | ekf | kf | lstm).
 
     ``input_case``: the paper's sensor set I-IV (the LSTM's inputs); ``model_path``: LSTM model
-    file for hybrid and lstm (None = the shipped default of the case); ``calibration``: a
+    file for hybrid and lstm (None = the shipped default of the case); ``grf_model_path``
+    (hybrid only): the LSTM of its F_z pseudo-measurement (None = with the shipped model, the
+    shipped end-to-end model of the case where there is one, else the ``model_path`` model
+    itself); ``calibration``: a
     per-user calibration (hybrid only): a file path or a
     :class:`~ankle_estimator.calibration.Calibration` (None = none); ``body_mass_kg``: the user's mass [kg] (None =
     estimate online); ``config``: estimator parameters -- for the filters the fields of
@@ -43,6 +46,8 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
     if isinstance(calibration, (str, bytes)) or hasattr(calibration, '__fspath__'):
         from ankle_estimator.calibration import Calibration
         calibration = Calibration.load(calibration)
+    if grf_model_path is not None and name != 'hybrid':
+        raise ValueError(f'grf_model_path is used by the hybrid only, not by {name}')
     if name in FILTERS:
         if model_path is not None:
             raise ValueError(f'model_path is used by hybrid and lstm only, not by {name}')
@@ -61,11 +66,15 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
     own = {f.name for f in fields(HybridConfig)}
     hybrid = HybridConfig.from_dict({k: v for k, v in config.items() if k in own})
     ukf = hybrid_filter_config(**{k: v for k, v in config.items() if k not in own})
+    if grf_model_path is None and model_path is None:
+        from ankle_estimator.lstm.io import default_grf_model_path
+        grf_model_path = default_grf_model_path(input_case)
     if backend == 'native':
         from ankle_estimator.native import NativeHybridEstimator
         HybridEstimator = NativeHybridEstimator     # same constructor
     return _same_case(HybridEstimator(model=model_path, case=input_case, body_mass_kg=body_mass_kg,
-                                      filter_config=ukf, config=hybrid, calibration=calibration),
+                                      filter_config=ukf, config=hybrid, calibration=calibration,
+                                      grf_model=grf_model_path),
                       input_case)
 
 

@@ -17,7 +17,9 @@ Per IMU sample ``t``:
      ``lstm_theta = theta + e + v``: ``e`` an extra UKF state (first-order Gauss-Markov,
      ``theta_error_time_s``, ``theta_error_std_rad``), ``v`` the fast rest, white.
    * ``lstm_grf``: the LSTM's F_z (times the body weight), only while the force sensor is
-     missing -- the paper's ``F~_z <- F^LSTM_z if F_z missing``.
+     missing -- the paper's ``F~_z <- F^LSTM_z if F_z missing``. It may come from a second LSTM
+     (``grf_model``; the factory's default: the shipped end-to-end fine-tuned model, whose F_z
+     is better inside dropouts while its angle is worse, docs/end_to_end.md).
 
 3. **Noise adaptation** (line B): the pseudo-measurements' variances are the LSTM's own
    predicted variances, ``R_t = c * s2_t``. What is left of their errors is still correlated
@@ -108,7 +110,9 @@ class HybridEstimator:
     """'hybrid': the LSTM-UKF of the module docstring, behind the Estimator protocol.
 
     ``model``: an LSTM model path or :class:`~ankle_estimator.lstm.io.LSTMModel` (default: the
-    shipped model of ``case``); ``body_mass_kg``: the user's mass, or None to estimate it online
+    shipped model of ``case``); ``grf_model``: the LSTM of the F_z pseudo-measurement, if not
+    ``model`` (None: ``model`` serves both; the second one is stepped beside it on the same
+    measurements and shares the body mass); ``body_mass_kg``: the user's mass, or None to estimate it online
     from the force sensor (one estimator, fed by the UKF, shared with the LSTM's force scaling;
     until it has converged, and with no force sensor at all, it is the filter config's
     ``prior_body_mass_kg``, by default the mean of the LSTM's training cohort, whose body
@@ -118,7 +122,8 @@ class HybridEstimator:
 
     def __init__(self, model=None, case: str = 'IV', body_mass_kg: Optional[float] = None,
                  filter_config: Optional[FilterConfig] = None,
-                 config: Optional[HybridConfig] = None, calibration: Optional[Calibration] = None):
+                 config: Optional[HybridConfig] = None, calibration: Optional[Calibration] = None,
+                 grf_model=None):
         # copies: the calibration and mass below must not leak into the caller's configs
         fcfg = replace(filter_config) if filter_config is not None else hybrid_filter_config()
         self.cfg = replace(config) if config is not None else HybridConfig()
@@ -144,6 +149,10 @@ class HybridEstimator:
         self.ukf.register_measurement('lstm_theta', linear_measurement(lstm_theta))
         self.ukf.register_measurement('lstm_grf', widen(MEASUREMENTS['grf'], self.ukf.n))
         self.lstm = LSTMEstimator(lstm_model, case=case, mass=self.ukf.mass)
+        self.grf_lstm = None if grf_model is None else LSTMEstimator(grf_model, case=case, mass=self.ukf.mass)
+        if self.grf_lstm is not None and self.grf_lstm.model.case != case:
+            raise ValueError(f'{self.grf_lstm.model.path}: the F_z model is for input case '
+                             f'{self.grf_lstm.model.case}, not input case {case}')
         self._q_dropout = np.ones(self.ukf.n)
         self._q_dropout[GRF_Z] = self.cfg.q_grf_dropout_scale
         self.reset()
@@ -152,6 +161,8 @@ class HybridEstimator:
         """Forget everything learnt while stepping, the online body mass included."""
         self.ukf.reset()
         self.lstm.reset()
+        if self.grf_lstm is not None:
+            self.grf_lstm.reset()
         self._last_stamp: Optional[float] = None
 
     @property
@@ -173,6 +184,7 @@ class HybridEstimator:
         """One hybrid step (see the module docstring)."""
         try:
             lstm = self.lstm.step(m) if math.isfinite(m.stamp) else None
+            grf = lstm if lstm is None or self.grf_lstm is None else self.grf_lstm.step(m)
         except ValueError:
             lstm = None
         dt = self._dt(m.stamp)
@@ -180,14 +192,14 @@ class HybridEstimator:
         grf_missing = m.grf_z is None or not math.isfinite(m.grf_z)
         if lstm is not None:
             cfg = self.cfg
-            var_theta, var_grf = lstm.covariance[0, 0], lstm.covariance[2, 2]
+            var_theta, var_grf = lstm.covariance[0, 0], grf.covariance[2, 2]
             weight2 = (self.lstm.body_mass_kg * G) ** 2
             c_theta = cfg.theta_r_scale * max(cfg.theta_corr_time_s / dt, 1.0)
             extra['lstm_theta'] = (lstm.theta + cfg.theta_offset_rad,
                                    c_theta * max(var_theta, cfg.min_variance_theta))
             if grf_missing:
                 c_grf = cfg.grf_r_scale * max(cfg.grf_corr_time_s / dt, 1.0)
-                extra['lstm_grf'] = (lstm.grf_z,
+                extra['lstm_grf'] = (grf.grf_z,
                                      c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
         q_scale = self._q_dropout if grf_missing else 1.0
         estimate = self.ukf.step_with(m, extra, q_scale)

@@ -108,13 +108,12 @@ def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
     }
 
 
-def _hybrid_spec(hybrid) -> dict:
-    """Everything the C hybrid takes from the Python HybridEstimator ``hybrid`` beyond its UKF."""
+def _lstm_spec(lstm) -> dict:
+    """Everything the C code takes from a Python LSTMEstimator ``lstm``."""
     from ankle_estimator.contract import EMG_MUSCLES
-    from ankle_estimator.hybrid import DT_RANGE_S, NOMINAL_DT_S
     from ankle_estimator.lstm import infer
     from ankle_estimator.lstm.features import CLIP_STD, GROUP_SIGNALS
-    predictor, cfg, cal = hybrid.lstm.predictor, hybrid.cfg, hybrid.calibration
+    predictor = lstm.predictor
     net, fmap = predictor.net, predictor.feature_map
     return {
         'layers': net.layers, 'hidden': net.H, 'n_in': net.n_in, 'W': tuple(net.W), 'head': net.head_W,
@@ -125,6 +124,18 @@ def _hybrid_spec(hybrid) -> dict:
         'n_groups': len(fmap.groups), 'groups': tuple(GROUP_CODES[g] for g in fmap.groups),
         'group_sizes': tuple(len(GROUP_SIGNALS[g]) for g in fmap.groups), 'emg_size': len(EMG_MUSCLES),
         'feature_mean': fmap.normalization.mean, 'feature_inv_std': fmap._inv_std, 'clip': CLIP_STD, 'g': G,
+    }
+
+
+def _hybrid_spec(hybrid) -> dict:
+    """Everything the C hybrid takes from the Python HybridEstimator ``hybrid`` beyond its UKF:
+    its LSTM's spec, the hybrid's tunables, and the spec of the F_z LSTM (``grf_lstm``, None if
+    the angle's LSTM serves both)."""
+    from ankle_estimator.hybrid import DT_RANGE_S, NOMINAL_DT_S
+    cfg, cal = hybrid.cfg, hybrid.calibration
+    return {
+        **_lstm_spec(hybrid.lstm),
+        'grf_lstm': None if hybrid.grf_lstm is None else _contiguous(_lstm_spec(hybrid.grf_lstm)),
         'theta_corr_time_s': cfg.theta_corr_time_s, 'grf_corr_time_s': cfg.grf_corr_time_s,
         'theta_r_scale': cfg.theta_r_scale, 'grf_r_scale': cfg.grf_r_scale,
         'theta_offset_rad': cfg.theta_offset_rad, 'min_variance_theta': cfg.min_variance_theta,
@@ -212,9 +223,10 @@ class NativeHybridEstimator(_NativeEstimator):
     name = 'hybrid'
 
     def __init__(self, model=None, case: str = 'IV', body_mass_kg: Optional[float] = None,
-                 filter_config: Optional[FilterConfig] = None, config=None, calibration=None):
+                 filter_config: Optional[FilterConfig] = None, config=None, calibration=None,
+                 grf_model=None):
         from ankle_estimator.hybrid import HybridEstimator
-        reference = HybridEstimator(model, case, body_mass_kg, filter_config, config, calibration)
+        reference = HybridEstimator(model, case, body_mass_kg, filter_config, config, calibration, grf_model)
         self.cfg, self.filter_config = reference.cfg, reference.ukf.cfg
         self.calibration = reference.calibration
         self.model = reference.model

@@ -1,7 +1,8 @@
 """LSTM models side by side on *validation* subjects (``make_cohort(seed=2000)``: neither the
 training cohort, seed 0, nor the test set of docs/results.md, seed 1000), alone and inside the
-hybrid, with the ukf as the reference: how the training cohort size of the shipped models was
-chosen (docs/lstm.md).
+hybrid, with the ukf and the shipped default hybrid (its F_z in dropouts from the end-to-end
+model) as references: how the training cohort size of the shipped models was chosen
+(docs/lstm.md).
 
 6 subjects x 2 trials x 15 s walks at 1-6 km/h, 200 Hz, force dropouts at 5-6 s and 10-11 s;
 NRMSE (%) after 2 s, mean over the walks of a speed: angle offset-free and raw, F_z in dropouts.
@@ -53,7 +54,8 @@ def main():
     parser.add_argument('models', nargs='+', help='LSTM model files (input case IV)')
     parser.add_argument('--subjects', type=int, default=6)
     args = parser.parse_args()
-    variants = {'ukf': lambda: make_estimator('ukf')}
+    variants = {'ukf': lambda: make_estimator('ukf'),
+                'hybrid (shipped default)': lambda: make_estimator('hybrid')}
     for path in args.models:
         variants[f'lstm {path}'] = lambda p=path: make_estimator('lstm', model_path=p)
         variants[f'hybrid {path}'] = lambda p=path: make_estimator('hybrid', model_path=p)

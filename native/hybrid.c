@@ -1,5 +1,5 @@
 /* HybridEstimator.step (ankle_estimator/hybrid.py): the LSTM step, its angle (always) and F_z
- * (while the force sensor is missing) as pseudo-measurements with variances inflated to one
+ * (while the force sensor is missing; from the second LSTM if there is one) as pseudo-measurements with variances inflated to one
  * independent look per correlation time, the raised Q_t of F_z in dropouts, the UKF step, and
  * the per-user calibration's covariance scales and angle drift variance. The LSTM scales
  * forces with the UKF's body mass (one estimator, fed by the UKF). */
@@ -18,6 +18,8 @@ void hybrid_reset(Hybrid *h)
 {
     filter_reset(&h->filter);
     lstm_reset(&h->lstm);
+    if (h->has_grf_lstm)
+        lstm_reset(&h->grf_lstm);
     h->has_last_stamp = 0;
 }
 
@@ -68,11 +70,17 @@ static void calibrate(const HybridParams *p, int grf_missing, double cov[9])
  * filter takes it (a finite int or float). Returns OK or PYTHON_ERROR. */
 int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output *out)
 {
-    LstmEstimate lstm;
+    LstmEstimate lstm, grf;
     Extra extra[2];
     int n_extra = 0, lstm_on = isfinite(stamp);
-    if (lstm_on)
+    if (lstm_on) {
         lstm_step(&h->lstm, stamp, r, h->filter.mass.value, &lstm);
+        if (h->has_grf_lstm) {       /* the F_z pseudo-measurement from the second LSTM */
+            lstm_step(&h->grf_lstm, stamp, r, h->filter.mass.value, &grf);
+            lstm.grf_z = grf.grf_z;
+            lstm.var_grf = grf.var_grf;
+        }
+    }
     double dt = sample_dt(h, stamp);
     int grf_missing = !r->grf_z.has || !isfinite(r->grf_z.v);
     if (lstm_on)

@@ -341,6 +341,22 @@ static int parse_hybrid(PyObject *spec, Hybrid *h)
     if (parse_lstm(spec, &h->lstm) < 0 || read_fields(spec, HYBRID_DOUBLES, COUNT(HYBRID_DOUBLES), p) < 0
         || spec_doubles(spec, "q_dropout", p->q_dropout, h->filter.p.n) < 0)
         return -1;
+    PyObject *grf = spec_item(spec, "grf_lstm");
+    if (grf == NULL)
+        return -1;
+    h->has_grf_lstm = grf != Py_None;
+    if (h->has_grf_lstm) {
+        if (!PyDict_Check(grf)) {
+            PyErr_SetString(PyExc_TypeError, "native estimator: grf_lstm must be a dict or None");
+            return -1;
+        }
+        if (parse_lstm(grf, &h->grf_lstm) < 0)
+            return -1;
+        if (h->grf_lstm.features.emg_size != h->lstm.features.emg_size) {
+            PyErr_SetString(PyExc_ValueError, "native estimator: the two LSTMs read different EMG sizes");
+            return -1;
+        }
+    }
     PyObject *cal = spec_item(spec, "calibration");
     if (cal == NULL)
         return -1;
@@ -520,8 +536,10 @@ static void Estimator_dealloc(Estimator *self)
 {
     free(self->h.filter.mass.ratios);
     free(self->h.filter.mass.scratch);
-    if (self->hybrid)
+    if (self->hybrid) {
         lstm_free(&self->h.lstm.net);
+        lstm_free(&self->h.grf_lstm.net);     /* zeroed if there is none */
+    }
     Py_XDECREF(self->process);
     Py_XDECREF(self->estimate_type);
     Py_XDECREF(self->new_matrix);

@@ -227,6 +227,8 @@ typedef struct {
 typedef struct {
     Filter filter;
     Lstm lstm;
+    int has_grf_lstm;               /* a second LSTM gives the F_z pseudo-measurement */
+    Lstm grf_lstm;
     HybridParams p;
     int has_last_stamp;
     double last_stamp;

@@ -165,6 +165,24 @@ def test_without_a_force_sensor_the_hybrid_weighs_the_user_as_its_lstm_does(walk
     assert err_h < 1.1 * err_l + 0.3
 
 
+def test_the_default_hybrid_takes_f_z_in_dropouts_from_the_end_to_end_model(walk):
+    """make_estimator's hybrid with the shipped models: the angle exactly as with one LSTM, F_z in
+    dropouts from the shipped end-to-end model; a user's model_path serves both; a F_z model of
+    another input case is refused in one line naming it."""
+    trial, ms = walk
+    default = make_estimator('hybrid', backend='python')
+    single = make_estimator('hybrid', backend='python', model_path=str(default.model.path))
+    assert default.grf_lstm.model.path.name == 'hybrid_e2e_caseIV.safetensors' and single.grf_lstm is None
+    x2, _ = _run(default, ms)
+    x1, _ = _run(single, ms)
+    drop = ~trial.grf_published
+    np.testing.assert_array_equal(x2[:, 0], x1[:, 0])
+    assert np.abs(x2[drop, 1] - x1[drop, 1]).max() > 5.0          # another F_z inside dropouts
+    np.testing.assert_allclose(x2[~drop, 1], x1[~drop, 1], atol=1.0)   # the sensor's with it
+    with pytest.raises(ValueError, match='lstm_caseIV.safetensors: the F_z model is for input case IV'):
+        HybridEstimator(case='II', grf_model=default.model.path)
+
+
 def test_population_angle_prior_without_calibration_drift_variance_with_it(walk):
     """Uncalibrated, the UKF's weak pull toward the population angle is fused; calibrated, it is
     not (the calibrated LSTM angle is the user's own), and the angle variance holds the offset

@@ -11,6 +11,7 @@ import os
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 from safetensors.numpy import load_file
@@ -32,6 +33,13 @@ class ModelError(ValueError):
 def default_model_path(case: str) -> Path:
     """Path of the shipped default model of input case ``case`` (I, II, III or IV)."""
     return MODELS_DIR / f'lstm_case{check_case(case)}.safetensors'
+
+
+def default_grf_model_path(case: str) -> Optional[Path]:
+    """Path of the shipped end-to-end fine-tuned model of input case ``case``, the hybrid's
+    default for its F_z pseudo-measurement (docs/end_to_end.md), or None if none is shipped."""
+    path = MODELS_DIR / f'hybrid_e2e_case{check_case(case)}.safetensors'
+    return path if path.is_file() else None
 
 
 def sidecar_path(path) -> Path:
