@@ -92,11 +92,13 @@ def drift():
 def main():
     global make_estimator
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('parts', nargs='*', choices=['prior', 'drift'], default=['prior', 'drift'])
+    parser.add_argument('parts', nargs='*', metavar='{prior,drift}', help='default: both')
     parser.add_argument('--backend', default='native', choices=['native', 'python'])
     args = parser.parse_args()
+    if set(args.parts) - {'prior', 'drift'}:
+        parser.error(f'unknown part(s) {sorted(set(args.parts) - {"prior", "drift"})}; choose prior, drift')
     make_estimator = functools.partial(make_estimator, backend=args.backend)
-    for part in args.parts:
+    for part in args.parts or ['prior', 'drift']:
         {'prior': prior, 'drift': drift}[part]()
 
 
