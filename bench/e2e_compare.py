@@ -32,6 +32,7 @@ from ankle_sim.simulate import simulate_trial
 SPEEDS_KMH = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 DROPOUTS = [(10.0, 13.0), (25.0, 28.0)]
 COLUMNS = ('theta_off', 'theta_raw', 'grf_ok', 'grf_drop', 'cover_theta', 'cover_grf')
+DEFAULT = 'hybrid (default: two-stage angle, end-to-end F_z)'
 
 
 def score(est, trial) -> list:
@@ -55,6 +56,7 @@ def run(base: str, e2e: str, subjects: int, duration_s: float) -> dict:
         'lstm': lambda: LSTMEstimator(base, 'IV'),
         'hybrid (two-stage)': lambda: HybridEstimator(base, 'IV'),
         'hybrid (end-to-end)': lambda: HybridEstimator(e2e, 'IV', config=HybridConfig(**hybrid_cfg)),
+        DEFAULT: lambda: HybridEstimator(base, 'IV', grf_model=e2e),
     }
     rows = {name: {v: [] for v in SPEEDS_KMH} for name in makers}
     for s in range(subjects):
@@ -100,7 +102,7 @@ that are best after fusion:
   pseudo-measurements -> DiffUKF -> loss on the filtered [theta, theta_dot, F_z] in normalized
   units: MSE weighted 3x inside force dropouts, plus lambda = 1e-3 times KL(N(x_hat_t, diag P_t) ||
   N(0, 1)) (the prior is the training population's distribution of each signal). Data: the
-  training cohort (make_cohort(13, seed=0)), walks 1-6 km/h and a run, 100 Hz, 7 s windows (3 s
+  paper's 13 subjects of the training cohort (make_cohort(13, seed=0)), walks 1-6 km/h and a run, 100 Hz, 7 s windows (3 s
   warm-up without gradient through the filter, 4 s in the loss), one random 1-3 s force dropout
   per window; 3 whole subjects held out for validation and early stopping (patience 10
   validations); Adam, gradient norm clipped to 1, wall-clock budget. The LSTM runs in eval mode.
@@ -132,7 +134,8 @@ def verdict(results: dict) -> str:
         word = 'The end-to-end variant scores worse on unseen subjects; the two-stage hybrid stays the default.'
     else:
         word = ('Neither variant is better on every signal (offset-free and raw angle, F_z in dropouts) by '
-                'more than 2 %: a tie or a trade-off; the two-stage hybrid stays the default.')
+                'more than 2 %: a tie or a trade-off. The default hybrid (row "' + DEFAULT + '") takes '
+                'its angle from the two-stage LSTM and its F_z in dropouts from the end-to-end one.')
     return '\n'.join(['- ' + p for p in parts]) + '\n\n' + word
 
 
