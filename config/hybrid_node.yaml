@@ -7,7 +7,7 @@ hybrid_node:
     estimator: hybrid          # hybrid | ukf | ekf | kf | lstm
     backend: native            # native (C step of hybrid and ukf) | python (reference classes)
     input_case: IV             # I EMG+GRF | II EMG+knee | III GRF+knee | IV all
-    model_path: ''             # '' = shipped default model of the input case
+    model_path: ''             # '' = shipped default model of the input case (+ the end-to-end one for F_z, case IV)
     calibration: ''            # per-user calibration file; '' = none
     body_mass_kg: 0.0          # [kg]; 0 = estimate online
     imu_timeout_s: 0.1         # IMU silent this long = error in diagnostics [s]

@@ -440,9 +440,10 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
     assert fz_dropout_nrmse < 0.06, fz_dropout_nrmse      # measured 0.019
     assert np.all(np.isfinite(theta)) and np.all(np.isfinite(fz))
     states = [_statuses(m, ': grf')[0] for m in d['/diagnostics']]
-    assert 'timed out' in states and states[-1] == 'ok', states
+    assert states[-1] == 'ok', states
     final = _statuses(d['/diagnostics'][-1], ': grf')[1]
-    assert int(final['dropouts']) == 1
+    assert int(final['dropouts']) == 1     # the dropout was seen (not only as a 0.5 s snapshot:
+    #                                        one CI run received 4 of ~28 /diagnostics messages)
     summary = _statuses(d['/diagnostics'][-1], ': estimator')[1]
     assert summary['estimator'] == 'hybrid'
     assert int(summary['estimates_published']) == int(summary['compute_total_count']) == len(est)
