@@ -64,7 +64,7 @@ def _measurement_spec(ukf: UnscentedKalmanFilterEstimator, name: str, rng):
     fn = ukf.functions[name] if name in ukf.functions else MEASUREMENTS[PSEUDO_MEASUREMENTS[name]]
     X = rng.normal(size=(4, ukf.n))
     if fn.linear:
-        row = np.ascontiguousarray(fn.jacobian(ukf.model.prior()[0]), dtype=float)
+        row = fn.jacobian(ukf.model.prior()[0])
         _check_same(f'measurement {name!r}', fn.h(X), X @ row)
         return row
     _check_same(f'measurement {name!r}', fn.h(X), X[:, R_COP] * X[:, GRF_Z])
@@ -89,7 +89,7 @@ def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
         return (*model._transition(dt), model._noise(dt))
 
     return {
-        'n': n, 'x0': x0, 'P0': np.ascontiguousarray(P0), 'lo': ukf._lo, 'hi': ukf._hi,
+        'n': n, 'x0': x0, 'P0': P0, 'lo': ukf._lo, 'hi': ukf._hi,
         'Wm': Wm, 'Wc': Wc, 'c': c, 'process': process,
         'grf': GRF_Z, 'gyro_bias': GYRO_BIAS, 'out': (0, 1, 2),     # Estimate: x[0], x[1], x[2] as _estimate
         'torque_row': torque_row, 'torque_a': R_COP, 'torque_b': GRF_Z,
@@ -135,22 +135,24 @@ def _hybrid_spec(hybrid) -> dict:
     cfg, cal = hybrid.cfg, hybrid.calibration
     return {
         **_lstm_spec(hybrid.lstm),
-        'grf_lstm': None if hybrid.grf_lstm is None else _contiguous(_lstm_spec(hybrid.grf_lstm)),
+        'grf_lstm': None if hybrid.grf_lstm is None else _lstm_spec(hybrid.grf_lstm),
         'theta_corr_time_s': cfg.theta_corr_time_s, 'grf_corr_time_s': cfg.grf_corr_time_s,
         'theta_r_scale': cfg.theta_r_scale, 'grf_r_scale': cfg.grf_r_scale,
         'theta_offset_rad': cfg.theta_offset_rad, 'min_variance_theta': cfg.min_variance_theta,
         'min_variance_grf_bw': cfg.min_variance_grf_bw, 'q_dropout': hybrid._q_dropout,
         'nominal_dt': NOMINAL_DT_S, 'dt_min': DT_RANGE_S[0], 'dt_max': DT_RANGE_S[1],
-        'calibration': None if cal is None else (cal.theta_var_scale, cal.grf_var_scale,
-                                                 cal.grf_dropout_var_scale, cfg.calibration_drift_std_rad ** 2),
+        'calibration': None if cal is None else (hybrid._cal_scales[False], hybrid._cal_scales[True],
+                                                 cfg.calibration_drift_std_rad ** 2),
     }
 
 
 def _contiguous(spec: dict) -> dict:
-    """``spec`` with every array, also inside tuples, as contiguous float64 (what C reads)."""
+    """``spec`` with every array, also inside tuples and dicts, as contiguous float64 (what C reads)."""
     def fix(value):
         if isinstance(value, np.ndarray):
             return np.ascontiguousarray(value, dtype=np.float64)
+        if isinstance(value, dict):
+            return _contiguous(value)
         return tuple(map(fix, value)) if isinstance(value, tuple) else value
     return {key: fix(value) for key, value in spec.items()}
 

@@ -99,11 +99,6 @@ static int predict(Filter *f, double dt, const double *q_scale)
     return OK;
 }
 
-static double measure(const MeasSpec *h, int n, const double *x)
-{
-    return h->linear ? vec_dot(n, h->row, x) : x[h->a] * x[h->b];
-}
-
 /* Predicted measurements zp, innovation covariance S (without R) and cross covariance Pxz
  * (n x m) of a linear batch, in closed form. */
 static void linear_moments(const Filter *f, const Item *items, int m, double *zp, double *S,
@@ -119,7 +114,8 @@ static void linear_moments(const Filter *f, const Item *items, int m, double *zp
     mat_mul(m, n, m, H, Pxz, S);
 }
 
-/* The same by the unscented transform: sigma points x + rows of [0; L^T; -L^T]. */
+/* The same by the unscented transform, for the nonlinear batch (products x[a] * x[b]; add()
+ * puts every linear measurement in the linear one): sigma points x + rows of [0; L^T; -L^T]. */
 static int sigma_moments(Filter *f, const Item *items, int m, double *zp, double *S, double *Pxz)
 {
     int n = f->p.n, N = 2 * n + 1;
@@ -137,7 +133,7 @@ static int sigma_moments(Filter *f, const Item *items, int m, double *zp, double
         for (int k = 0; k < n; k++)
             X[k] = f->core.x[k] + D[s * n + k];
         for (int j = 0; j < m; j++)
-            dZ[s * m + j] = measure(&f->p.meas[items[j].sensor], n, X);
+            dZ[s * m + j] = X[f->p.meas[items[j].sensor].a] * X[f->p.meas[items[j].sensor].b];
     }
     for (int j = 0; j < m; j++) {
         zp[j] = 0.0;

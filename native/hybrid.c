@@ -54,15 +54,12 @@ static int pseudo_measurements(const HybridParams *p, const LstmEstimate *e, dou
     return 2;
 }
 
-/* cov <- cov * outer(s, s), s = sqrt of the calibration's variance scales, plus the variance
- * of the angle offset's drift. */
+/* cov <- cov * outer(s, s), s = sqrt of the calibration's variance scales (HybridEstimator's
+ * _cal_scales), plus the variance of the angle offset's drift. */
 static void calibrate(const HybridParams *p, int grf_missing, double cov[9])
 {
-    double s[3] = {sqrt(p->theta_var_scale), 1.0,
-                   sqrt(grf_missing ? p->grf_dropout_var_scale : p->grf_var_scale)};
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++)
-            cov[i * 3 + j] *= s[i] * s[j];
+    for (int k = 0; k < 9; k++)
+        cov[k] *= p->cal_scale[grf_missing][k];
     cov[0] += p->calibration_drift_var;
 }
 

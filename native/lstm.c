@@ -14,7 +14,8 @@
 
 /* ------------------------------------------------------------------ the network */
 
-static int layer_inputs(const Net *net, int layer)
+/* Columns of layer `layer`'s weights: its inputs, its hidden state and the bias's constant 1. */
+int layer_inputs(const Net *net, int layer)
 {
     return (layer == 0 ? net->n_in : net->hidden) + net->hidden + 1;
 }

@@ -309,8 +309,7 @@ static int parse_net(PyObject *spec, Net *net, int n_out)
     }
     int H = net->hidden;
     for (int l = 0; l < net->layers; l++) {
-        int K = (l == 0 ? net->n_in : H) + H + 1;
-        if (read_matrix(PyTuple_GET_ITEM(W, l), net->W[l], 4 * H, K, 1, "LSTM layer weights") < 0)
+        if (read_matrix(PyTuple_GET_ITEM(W, l), net->W[l], 4 * H, layer_inputs(net, l), 1, "LSTM layer weights") < 0)
             return -1;
     }
     PyObject *head = spec_item(spec, "head");
@@ -361,11 +360,14 @@ static int parse_hybrid(PyObject *spec, Hybrid *h)
     if (cal == NULL)
         return -1;
     p->calibrated = cal != Py_None;
-    if (p->calibrated && !PyArg_ParseTuple(cal, "dddd;calibration must be 3 variance scales and the drift variance",
-                                           &p->theta_var_scale, &p->grf_var_scale, &p->grf_dropout_var_scale,
-                                           &p->calibration_drift_var))
+    if (!p->calibrated)
+        return 0;
+    PyObject *with_grf, *without_grf;
+    if (!PyArg_ParseTuple(cal, "OOd;calibration must be the two 3x3 variance scales and the drift variance",
+                          &with_grf, &without_grf, &p->calibration_drift_var))
         return -1;
-    return 0;
+    return (buffer_doubles(with_grf, p->cal_scale[0], 9, "calibration scales with the force sensor") < 0
+            || buffer_doubles(without_grf, p->cal_scale[1], 9, "calibration scales without it") < 0) ? -1 : 0;
 }
 
 /* ================================================================== per step */

@@ -207,6 +207,7 @@ typedef struct {
     double theta, grf_z, var_theta, var_grf, weight;   /* weight = m g [N] */
 } LstmEstimate;
 
+int layer_inputs(const Net *net, int layer);
 int lstm_alloc(Net *net);
 void pack_panels(int rows, int cols, const double *W, double *out);
 void lstm_free(Net *net);
@@ -220,7 +221,7 @@ typedef struct {
     double q_dropout[N_MAX];                    /* Q_t scale per state while F_z is missing */
     double nominal_dt, dt_min, dt_max;          /* HybridEstimator._dt */
     int calibrated;
-    double theta_var_scale, grf_var_scale, grf_dropout_var_scale;
+    double cal_scale[2][9];                     /* per grf_missing: outer(s, s) of the variance scales */
     double calibration_drift_var;               /* added to the calibrated angle variance [rad^2] */
 } HybridParams;
 
