@@ -27,7 +27,8 @@ from ankle_estimator.contract import G
 from ankle_estimator.lstm import dataset as ds
 from ankle_estimator.lstm.features import CASES, FeatureMap, Normalization
 from ankle_estimator.lstm.io import git_commit, save_model
-from ankle_estimator.lstm.model import OUTPUT_UNITS, OUTPUTS, AnkleLSTM, loss_terms
+from ankle_estimator.lstm.model import AnkleLSTM, loss_terms
+from ankle_estimator.lstm.spec import OUTPUT_UNITS, OUTPUTS
 
 KL_LAMBDA = 1e-3
 PATIENCE = 10

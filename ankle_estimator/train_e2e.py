@@ -40,7 +40,7 @@ import torch
 from ankle_estimator.diff_ukf import DiffUKF, FilterInputs, filter_inputs, hybrid_pseudo_measurements
 from ankle_estimator.hybrid import HybridConfig, hybrid_filter_config
 from ankle_estimator.lstm.io import LSTMModel, ModelError, default_model_path, git_commit, load_model, save_model
-from ankle_estimator.lstm.model import LOGVAR_MAX, LOGVAR_MIN
+from ankle_estimator.lstm.spec import LOGVAR_MAX, LOGVAR_MIN
 
 RATE_HZ = 100.0
 WARM_S, LOSS_S = 3.0, 4.0

@@ -11,7 +11,8 @@ from ankle_estimator.hybrid import HybridConfig, HybridEstimator, hybrid_filter_
 from ankle_estimator.lstm.dataset import targets
 from ankle_estimator.lstm.features import FeatureMap, Normalization, feature_names, value_names
 from ankle_estimator.lstm.io import load_model, save_model
-from ankle_estimator.lstm.model import OUTPUTS, AnkleLSTM
+from ankle_estimator.lstm.model import AnkleLSTM
+from ankle_estimator.lstm.spec import OUTPUTS
 from ankle_estimator import train_e2e as te
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults

@@ -14,7 +14,7 @@ import numpy as np
 from ankle_estimator.contract import G
 
 from .features import GROUP_SIGNALS, FeatureMap, Normalization
-from .model import OUTPUTS
+from .spec import OUTPUTS
 
 PAPER_SPEEDS_KMH = (1.0, 2.0, 3.0)
 WIDE_SPEEDS_KMH = (0.5, 1.5, 2.5, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0)

@@ -7,7 +7,7 @@ scales. Strictly causal: ``nn.LSTM`` is run forward in time only.
 import torch
 from torch import nn
 
-from .spec import LOGVAR_MAX, LOGVAR_MIN, OUTPUT_UNITS, OUTPUTS  # noqa: F401 (re-exported)
+from .spec import LOGVAR_MAX, LOGVAR_MIN, OUTPUTS
 
 
 class AnkleLSTM(nn.Module):
