@@ -28,11 +28,12 @@ SEED = 2000
 SPEEDS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 
 
-def scores(estimator, trial, warm_s):
+def scores(estimator, trial, measurements, warm_s):
     """(angle NRMSE, offset-free NRMSE, F_z NRMSE sensor on, in dropout [%], mean angle error
-    [rad], angle 95 % coverage) of ``estimator`` (reset first) on ``trial`` after ``warm_s``."""
+    [rad], angle 95 % coverage) of ``estimator`` (reset first) on ``trial`` (its
+    ``measurements``) after ``warm_s``."""
     estimator.reset()
-    out = [estimator.step(m) for m in measurements_from_trial(trial)]
+    out = [estimator.step(m) for m in measurements]
     warm, drop = trial.t > warm_s, ~trial.grf_published
     err = (np.array([e.theta for e in out]) - trial.theta)[warm]
     sd = np.sqrt([e.covariance[0, 0] for e in out])[warm]
@@ -57,8 +58,9 @@ def prior():
         for speed in SPEEDS:
             trial = simulate_trial(get_subject(subject, seed=SEED), 'walk', speed, 30.0, 200.0,
                                    seed=11 + subject, faults=Faults(dropout_windows=[(10, 13), (22, 25)]))
+            ms = measurements_from_trial(trial)
             for label, estimator in estimators.items():
-                rows[label][speed].append(scores(estimator, trial, 3.0))
+                rows[label][speed].append(scores(estimator, trial, ms, 3.0))
     print('| estimator | speed [km/h] | angle | angle offset-free | F_z sensor on | F_z in dropout |')
     print('|---|---|---|---|---|---|')
     for label, by_speed in rows.items():
@@ -79,8 +81,9 @@ def drift():
         for speed in SPEEDS:
             trial = simulate_trial(subj, 'walk', speed, 15.0, 200.0, seed=200 + subject + int(speed),
                                    faults=Faults(dropout_windows=[(5, 6), (10, 11)]))
+            ms = measurements_from_trial(trial)
             for key, estimator in calibrated.items():
-                s = scores(estimator, trial, 2.0)
+                s = scores(estimator, trial, ms, 2.0)
                 coverage[key].append(s[5])
             offsets.append(s[4])
     print(f'residual angle offset after calibration, RMS over {len(offsets)} walks: '

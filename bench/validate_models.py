@@ -13,14 +13,13 @@ import argparse
 
 import numpy as np
 
+from hybrid_validation import SEED, SPEEDS, scores
+
 from ankle_estimator.factory import make_estimator
 from ankle_estimator.filters.estimators import measurements_from_trial
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
-
-SEED = 2000
-SPEEDS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 
 
 def walks(n_subjects: int, repeats: int = 2):
@@ -34,19 +33,6 @@ def walks(n_subjects: int, repeats: int = 2):
                                        faults=Faults(dropout_windows=[(5, 6), (10, 11)]))
                 out.append((speed, trial, measurements_from_trial(trial)))
     return out
-
-
-def scores(estimator, trial, measurements, warm_s: float = 2.0) -> tuple:
-    """(angle offset-free, angle raw, F_z in dropouts) NRMSE [%] of ``estimator`` (reset first)
-    on ``trial``."""
-    estimator.reset()
-    out = [estimator.step(m) for m in measurements]
-    warm, drop = trial.t > warm_s, ~trial.grf_published
-    err = (np.array([e.theta for e in out]) - trial.theta)[warm]
-    f_err = (np.array([e.grf_z for e in out]) - trial.grf_z_true)[warm & drop]
-    r_t, r_f = np.ptp(trial.theta[warm]), np.ptp(trial.grf_z_true[warm])
-    return (np.std(err) / r_t * 100, np.sqrt(np.mean(err ** 2)) / r_t * 100,
-            np.sqrt(np.mean(f_err ** 2)) / r_f * 100)
 
 
 def main():
@@ -66,7 +52,8 @@ def main():
     for label, make in variants.items():
         rows, estimator = {v: [] for v in SPEEDS}, make()
         for speed, trial, ms in data:
-            rows[speed].append(scores(estimator, trial, ms))
+            raw, offset_free, _, in_dropout = scores(estimator, trial, ms, 2.0)[:4]
+            rows[speed].append((offset_free, raw, in_dropout))
         m = np.array([np.mean(rows[v], axis=0) for v in SPEEDS])      # (speed, metric)
         cells = [' / '.join(f'{x:.2f}' for x in m[:, k]) + f' ({m[:, k].mean():.2f})' for k in range(3)]
         print(f'| {label} | ' + ' | '.join(cells) + ' |', flush=True)
