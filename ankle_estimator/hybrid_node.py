@@ -41,7 +41,7 @@ from ankle_estimator.ros_messages import init_ros, make_executor
 from ankle_estimator.ros_convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
-from ankle_estimator.sync import SENSORS, MeasurementAssembler
+from ankle_estimator.sync import MeasurementAssembler, report_problems, report_rates, sensor_statuses
 from ankle_estimator.timing import DurationStats
 
 NODE_NAME = 'hybrid_node'
@@ -289,10 +289,8 @@ class HybridNode(Node):
         now = time.monotonic()
         elapsed = max(now - self._rate_time, 1e-9)
         report = asm.report()
-        counts = {s: report[s].get('received', 0) for s in report}
-        counts['estimates'] = self._published
-        rates = {s: (counts[s] - self._rate_counts.get(s, 0)) / elapsed for s in counts}
-        self._rate_counts, self._rate_time = counts, now
+        rates, self._rate_counts = report_rates(report, self._published, self._rate_counts, elapsed)
+        self._rate_time = now
         name = self.get_name()
         imu_silent = (self._last_imu_arrival is None
                       or now - self._last_imu_arrival > cfg.imu_timeout_s)
@@ -314,24 +312,12 @@ class HybridNode(Node):
         if imu_silent:
             problems.append('no IMU' if self._last_imu_arrival is None
                             else f'IMU silent for {now - self._last_imu_arrival:.2f} s')
-        problems += [f'{s} {report[s]["state"]}' for s in SENSORS
-                     if report[s]['state'] not in ('ok', 'disabled')]
+        problems += report_problems(report)
         if self._errors:
             problems.append(f'{self._errors} callback errors')
         level = 'error' if imu_silent else ('warn' if problems else 'ok')
-        statuses = [(f'{name}: estimator', level, '; '.join(problems) or 'ok', values)]
-        for sensor in ('imu',) + SENSORS:
-            r = dict(report[sensor])
-            state = r.pop('state')
-            if sensor == 'imu' and imu_silent and self._last_imu_arrival is not None:
-                state = 'timed out'
-            r['rate_hz'] = rates.get(sensor, 0.0)
-            level = ('ok' if state in ('ok', 'disabled')
-                     else 'error' if sensor == 'imu' else 'warn')
-            if r.get('rejected'):
-                level = 'warn' if level == 'ok' else level
-            statuses.append((f'{name}: {sensor}', level, state, r))
-        return statuses
+        return [(f'{name}: estimator', level, '; '.join(problems) or 'ok', values)] + sensor_statuses(
+            name, report, rates, imu_timed_out=imu_silent and self._last_imu_arrival is not None)
 
 
 def read_params_files(args) -> Tuple[Dict[str, dict], Optional[str]]:
@@ -346,7 +332,7 @@ def read_params_files(args) -> Tuple[Dict[str, dict], Optional[str]]:
                 content = yaml.safe_load(f)
         except OSError as exc:
             return {}, f'--params-file {path}: {exc.strerror}'
-        except yaml.YAMLError as exc:
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
             return {}, f'--params-file {path}: not valid YAML: {one_line(exc)}'
         if not isinstance(content, dict):
             return {}, f'--params-file {path}: expected a mapping of node names to ros__parameters'

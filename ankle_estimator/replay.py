@@ -40,7 +40,7 @@ from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dot
 from ankle_estimator.messages import TYPESTORE
 from ankle_estimator.node_params import (DEFAULTS, ConfigError, NodeConfig, load_node_config,
                                          unknown_parameters)
-from ankle_estimator.sync import SENSORS, MeasurementAssembler
+from ankle_estimator.sync import SENSORS, MeasurementAssembler, report_problems, report_rates, sensor_statuses
 
 PROG = 'ankle_replay'
 _IMU, _GRF, _KNEE, _EMG = 0, 1, 2, 3
@@ -218,31 +218,21 @@ class NodePipeline:
                 'callback_errors': self.errors, 'last_error': self.last_error}
 
     def statuses(self, log_ns: int) -> list:
-        """``(name, level, message, values)`` per status, as hybrid_node publishes them
-        (rates in bag time; no compute-time figures, which would make the output vary)."""
+        """``(name, level, message, values)`` per status: the sensor statuses as hybrid_node
+        publishes them (rates in bag time); the estimator status with the replay's counters and
+        the estimator's health unprefixed, without compute-time figures (which would make the
+        output vary)."""
         report = self.assembler.report()
-        counts = {s: report[s].get('received', 0) for s in report}
-        counts['estimates'] = len(self.rows)
         elapsed = max((log_ns - self._rate_ns) * 1e-9, 1e-9)
-        rates = {s: (counts[s] - self._rate_counts.get(s, 0)) / elapsed for s in counts}
-        self._rate_counts, self._rate_ns = counts, log_ns
+        rates, self._rate_counts = report_rates(report, len(self.rows), self._rate_counts, elapsed)
+        self._rate_ns = log_ns
         values = {'estimate_rate_hz': rates['estimates'], **self.counters,
                   **health_values(self.estimator)}
-        problems = [f'{s} {report[s]["state"]}' for s in SENSORS
-                    if report[s]['state'] not in ('ok', 'disabled')]
+        problems = report_problems(report)
         if self.errors:
             problems.append(f'{self.errors} estimator errors')
-        out = [(f'{PROG}: estimator', 'warn' if problems else 'ok',
-                '; '.join(problems) or 'ok', values)]
-        for sensor in ('imu',) + SENSORS:
-            r = dict(report[sensor])
-            state = r.pop('state')
-            r['rate_hz'] = rates.get(sensor, 0.0)
-            level = 'ok' if state in ('ok', 'disabled') else ('error' if sensor == 'imu' else 'warn')
-            if r.get('rejected') and level == 'ok':
-                level = 'warn'
-            out.append((f'{PROG}: {sensor}', level, state, r))
-        return out
+        return [(f'{PROG}: estimator', 'warn' if problems else 'ok', '; '.join(problems) or 'ok',
+                 values)] + sensor_statuses(PROG, report, rates)
 
 
 def _events(bag: BagData, sensors) -> tuple:

@@ -340,6 +340,38 @@ class MeasurementAssembler:
         return False
 
 
+def report_rates(report: dict, estimates: int, previous: dict, elapsed_s: float) -> Tuple[dict, dict]:
+    """(rates [1/s], counts) from a :meth:`MeasurementAssembler.report` and the ``estimates``
+    published so far: what each sensor received and the estimates since the ``previous`` counts,
+    ``elapsed_s`` ago (for the next call, keep the counts)."""
+    counts = {s: report[s].get('received', 0) for s in report}
+    counts['estimates'] = estimates
+    return {s: (counts[s] - previous.get(s, 0)) / elapsed_s for s in counts}, counts
+
+
+def report_problems(report: dict) -> list:
+    """'<sensor> <state>' for each enabled sensor besides the IMU that is not ok."""
+    return [f'{s} {report[s]["state"]}' for s in SENSORS if report[s]['state'] not in ('ok', 'disabled')]
+
+
+def sensor_statuses(name: str, report: dict, rates: dict, imu_timed_out: bool = False) -> list:
+    """``(f'{name}: {sensor}', level, state, values)`` per sensor, the IMU first, for
+    /diagnostics: ok, or error for the IMU and warn for the others when not ok (warn also when
+    an otherwise ok sensor had rejected values); ``imu_timed_out`` overrides the IMU's state."""
+    out = []
+    for sensor in ('imu',) + SENSORS:
+        values = dict(report[sensor])
+        state = values.pop('state')
+        if sensor == 'imu' and imu_timed_out:
+            state = 'timed out'
+        values['rate_hz'] = rates.get(sensor, 0.0)
+        level = 'ok' if state in ('ok', 'disabled') else ('error' if sensor == 'imu' else 'warn')
+        if values.get('rejected') and level == 'ok':
+            level = 'warn'
+        out.append((f'{name}: {sensor}', level, state, values))
+    return out
+
+
 def _smooth(average: Optional[float], value: float, weight: float) -> float:
     """Exponential moving average; the first value starts it."""
     return value if average is None else average + weight * (value - average)
