@@ -156,7 +156,6 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     if not main:
         return []
     labels = _present((s['estimator'] for s in scores), LABEL_ORDER)
-    case_main = main_case
     tasks = _present((s['task'] for s in main), TASKS)
     walks = [s for s in main if s['task'] == 'walk']
     speeds = sorted({s['speed_kmh'] for s in walks if np.isfinite(s['speed_kmh'])})
@@ -168,7 +167,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     # paper's Tables II and III beside ours
     for metric, number in (('grf_nrmse', 'II'), ('ankle_nrmse', 'III')):
         t = Table(f'paper_table_{number}', f'Table {number}: {METRIC_TITLES[metric]} per task, '
-                  f'paper vs this implementation (input case {case_main})', 'model',
+                  f'paper vs this implementation (input case {main_case})', 'model',
                   [f'{TASK_LABELS[k]} {w}' for k in TASKS for w in ('paper', 'ours')], rows)
         cells = pivot(main, metric, label, lambda s: s['task'], labels, tasks)
         for x in labels:
@@ -181,7 +180,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
 
     for metric in ('grf_nrmse', 'ankle_nrmse', 'ankle_nrmse_offset_free', 'grf_r2', 'ankle_r2'):
         digits = 3 if metric.endswith('r2') else 2
-        t = Table(f'task_{metric}', f'{METRIC_TITLES[metric]} per task (case {case_main})',
+        t = Table(f'task_{metric}', f'{METRIC_TITLES[metric]} per task (case {main_case})',
                   'model', [TASK_LABELS[k] for k in tasks], rows, digits=digits)
         cells = pivot(main, metric, label, lambda s: TASK_LABELS[s['task']], labels,
                       t.columns)
@@ -191,7 +190,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     for metric in ('grf_nrmse', 'ankle_nrmse', 'ankle_nrmse_offset_free', 'grf_r2', 'ankle_r2'):
         digits = 3 if metric.endswith('r2') else 2
         t = Table(f'speed_{metric}', f'{METRIC_TITLES[metric]} per walking speed '
-                  f'(case {case_main})', 'model', [_speed(v) for v in speeds], rows, digits=digits)
+                  f'(case {main_case})', 'model', [_speed(v) for v in speeds], rows, digits=digits)
         t.cells = relabel(pivot(walks, metric, label, lambda s: _speed(s['speed_kmh']), labels,
                                 t.columns))
         out.append(('Per walking speed', t))
@@ -208,7 +207,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     subjects = sorted({s['subject'] for s in walks})
     for metric in ('grf_nrmse', 'ankle_nrmse_offset_free', 'ankle_nrmse'):
         t = Table(f'subject_{metric}', f'{METRIC_TITLES[metric]} per subject (walking, case '
-                  f'{case_main})', 'model', [f'subject {k}' for k in subjects], rows)
+                  f'{main_case})', 'model', [f'subject {k}' for k in subjects], rows)
         t.cells = relabel(pivot(walks, metric, label, lambda s: f'subject {s["subject"]}',
                                 labels, t.columns))
         out.append(('Per subject', t))
@@ -218,18 +217,17 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
                'ankle_nrmse_dropout': 'theta, in dropout',
                'ankle_nrmse_offset_free': 'theta offset-free, all'}
     t = Table('dropout', f'normalized RMSE (%) with the force sensor and inside force-dropout '
-              f'windows (walking and running, case {case_main})', 'model',
+              f'windows (walking and running, case {main_case})', 'model',
               list(columns.values()), rows)
     for metric, col in columns.items():
-        for (r, _), cell in pivot(gait, metric, label, lambda s: col, labels, [col]).items():
-            t.cells[(LABELS[r], col)] = cell
+        t.cells.update(relabel(pivot(gait, metric, label, lambda s: col, labels, [col])))
     out.append(('Force-sensor dropouts', t))
 
     signals = (('grf_cov95', 'F_z'), ('ankle_cov95', 'theta'))
     columns = [f'{name}, {TASK_LABELS[k]}' for _, name in signals for k in tasks] \
         + [f'{name}, all tasks' for _, name in signals]
     t = Table('coverage_95', f'fraction of true values inside the 95 % interval of the '
-              f'estimate, per task and over all (case {case_main}; ideal 0.95)', 'model',
+              f'estimate, per task and over all (case {main_case}; ideal 0.95)', 'model',
               columns, rows, digits=3)
     for metric, name in signals:
         cells = pivot(main, metric, label, lambda s: f'{name}, {TASK_LABELS[s["task"]]}', labels,

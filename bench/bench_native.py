@@ -13,7 +13,8 @@ does so once per distinct dt).
 """
 import argparse
 import os
-import time
+
+from bench_filters import best_of
 
 from ankle_estimator.factory import make_estimator
 from ankle_estimator.filters.estimators import measurements_from_trial
@@ -24,15 +25,13 @@ from ankle_sim.simulate import simulate_trial
 
 def us_per_sample(estimator, measurements, repeat: int) -> float:
     """Best of ``repeat`` runs (after a reset each) of CPU time per step [us]."""
-    best = float('inf')
-    step = estimator.step
-    for _ in range(repeat):
+    def run():
         estimator.reset()
-        start = time.process_time()
+        step = estimator.step
         for m in measurements:
             step(m)
-        best = min(best, time.process_time() - start)
-    return best / len(measurements) * 1e6
+        return len(measurements)
+    return best_of(repeat, run)
 
 
 def main(argv=None) -> None:

@@ -6,5 +6,6 @@ from .infer import LSTMEstimator, LSTMPredictor, NumpyLSTM
 from .io import LSTMModel, ModelError, default_model_path, load_model, save_model
 from .spec import OUTPUTS
 
-__all__ = ['CASES', 'CASE_GROUPS', 'FeatureMap', 'feature_names', 'LSTMEstimator', 'LSTMPredictor', 'NumpyLSTM', 'LSTMModel', 'ModelError',
-           'default_model_path', 'load_model', 'save_model', 'OUTPUTS']
+__all__ = ['CASES', 'CASE_GROUPS', 'FeatureMap', 'feature_names', 'LSTMEstimator', 'LSTMPredictor',
+           'NumpyLSTM', 'LSTMModel', 'ModelError', 'default_model_path', 'load_model', 'save_model',
+           'OUTPUTS']

@@ -75,7 +75,8 @@ class LSTMModel:
     @property
     def module(self):
         """The torch :class:`~ankle_estimator.lstm.model.AnkleLSTM` (eval mode) with these
-        weights; built (and torch imported) on first use, then the same object."""
+        weights; built (and torch imported) on first use, then the same object. Training it
+        does not update :attr:`weights`: save and reload the model to stream the new weights."""
         if self._module is None:
             import torch
             from .model import AnkleLSTM
