@@ -17,8 +17,8 @@ setup(
     package_data={'ankle_estimator': ['models/*.safetensors', 'models/*.json']},
     include_package_data=True,
     install_requires=['setuptools'],
-    # the C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator/native.py)
-    ext_modules=[Extension('ankle_estimator._native', sources=sorted(glob('native/*.c')),
+    # the C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator/core/native.py)
+    ext_modules=[Extension('ankle_estimator.core._native', sources=sorted(glob('native/*.c')),
                            depends=glob('native/*.h'), extra_compile_args=['-O2'])],
     zip_safe=False,
     maintainer='ankle_estimator maintainers',
@@ -29,12 +29,12 @@ setup(
         'console_scripts': [
             'sim_node = ankle_sim.sim_node:main',
             'ankle_sim_bag = ankle_sim.sim_bag:main',
-            'ankle_record = ankle_estimator.record:main',
-            'hybrid_node = ankle_estimator.hybrid_node:main',
-            'ankle_train = ankle_estimator.train:main',
-            'ankle_replay = ankle_estimator.replay:main',
-            'ankle_eval = ankle_estimator.evaluate:main',
-            'ankle_demo = ankle_estimator.demo:main',
+            'ankle_record = ankle_estimator.nodes.record:main',
+            'hybrid_node = ankle_estimator.nodes.hybrid_node:main',
+            'ankle_train = ankle_estimator.training.train:main',
+            'ankle_replay = ankle_estimator.replay.cli:main',
+            'ankle_eval = ankle_estimator.evaluation.evaluate:main',
+            'ankle_demo = ankle_estimator.evaluation.demo:main',
         ],
     },
 )

@@ -3,7 +3,7 @@
 One bag per (subject, task, speed, trial) under ``OUT``, named ``s03_walk_2.0kmh_t1`` (sit to
 stand: ``s03_sit_to_stand_t1``), or the bag ``OUT`` itself when there is one trial. Each bag
 holds the contract topics exactly as ``sim_node`` publishes them (see
-:mod:`ankle_estimator.messages`) and the trial's identity in its metadata. The seed of a trial
+:mod:`ankle_estimator.io.messages`) and the trial's identity in its metadata. The seed of a trial
 is derived from ``--seed``, the speed and the trial number, so every trial differs and the same
 command reproduces the same bags. Trials run in parallel on ``--jobs`` processes.
 """
@@ -86,7 +86,7 @@ def jobs_of(args) -> list:
 
 def write_one(job) -> int:
     """Simulate and write one bag; returns its message count."""
-    from ankle_estimator.bagio import write_trial_bag
+    from ankle_estimator.io.bags import write_trial_bag
     from ankle_sim.cohort import get_subject
     from ankle_sim.sensors import Faults, SensorNoise
     from ankle_sim.simulate import simulate_trial

@@ -1,14 +1,14 @@
 """``sim_node``: the simulated prosthesis, publishing the topic contract at the sensor rate.
 
 Samples come from :class:`ankle_sim.simulate.Simulator` a short chunk at a time; every chunk is
-serialized at once (:func:`ankle_estimator.messages.trial_rows`) and its messages are published
+serialized at once (:func:`ankle_estimator.io.messages.trial_rows`) and its messages are published
 as raw CDR bytes, so a tick costs only the publish calls. Sample ``k`` carries the header stamp
 ``t0 + stamp_k`` on the node clock (``t0`` = the node clock when publishing starts, ``stamp_k``
 = ``k / rate_hz`` plus the jitter fault) and is published by the first timer tick at or after
 ``t0 + k / rate_hz`` (rounded to the nearest tick): no drift. A late tick catches up on the
 samples it missed, at most ``MAX_PER_TICK`` per tick, so that a stall (a busy CPU) never turns
 into a burst that overflows the readers' transport buffers. All topics use sensor-data QoS;
-Fast DDS gets larger shared-memory buffers (:func:`ankle_estimator.ros_messages.
+Fast DDS gets larger shared-memory buffers (:func:`ankle_estimator.ros.runtime.
 use_large_dds_buffers`). ``use_sim_time`` drives the clock (and the timer) from ``/clock``.
 ``wait_for_subscribers`` holds the start until every topic has that many subscribers (then
 ``SETTLE_S`` more), so that a recorder started first gets sample 0.
@@ -161,8 +161,8 @@ def sim_node_class():
     from rclpy.qos import qos_profile_sensor_data
 
     from ankle_estimator import contract as c
-    from ankle_estimator.messages import trial_rows
-    from ankle_estimator.ros_messages import message_class
+    from ankle_estimator.io.messages import trial_rows
+    from ankle_estimator.ros.runtime import message_class
 
     class SimNode(Node):
         """Publishes the contract from a Simulator; ``done`` turns True after ``duration_s``."""
@@ -285,7 +285,7 @@ def main(argv=None) -> int:
         return 2
     import rclpy
 
-    from ankle_estimator.ros_messages import init_ros, make_executor
+    from ankle_estimator.ros.runtime import init_ros, make_executor
 
     stop = init_ros('sim_node', args, large_dds_buffers=True)
     if stop is None:

@@ -8,7 +8,7 @@ the 2-core machine is shared: CPU time of this process, and the load average is 
 
 Accuracy: walks at 1, 3 and 5 km/h of subjects the filters were not tuned on (cohort seed 1),
 with force-sensor dropout windows. Normalized RMSE = RMSE / range of the truth in the trial
-(ankle_estimator.metrics); the ankle angle also offset-free (mean error removed). The first
+(ankle_estimator.core.metrics); the ankle angle also offset-free (mean error removed). The first
 ``--settle`` seconds (filter start-up, body-mass estimate converging) are not scored.
 
     .venv/bin/python bench/bench_filters.py [--subjects 4] [--duration 30] [--repeat 3]
@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from ankle_estimator import metrics
-from ankle_estimator.filters import (FastUKF, FilterConfig, FilterpyUKF, make_estimator, measurements_from_trial,
+from ankle_estimator.core import metrics
+from ankle_estimator.core.filters import (FastUKF, FilterConfig, FilterpyUKF, make_estimator, measurements_from_trial,
                                      run_estimator)
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults

@@ -16,8 +16,8 @@ import os
 
 from bench_filters import best_of
 
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.estimators import measurements_from_trial
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

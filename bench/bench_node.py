@@ -149,8 +149,8 @@ class Checker:
 def run_variant(name: str, args, domain: int) -> dict:
     import rclpy
     from rclpy.context import Context
-    from ankle_estimator.ros_messages import make_executor
-    from ankle_estimator.ros_messages import use_large_dds_buffers
+    from ankle_estimator.ros.runtime import make_executor
+    from ankle_estimator.ros.runtime import use_large_dds_buffers
 
     # the child processes get the environment this script started with (the checker's own
     # Fast DDS profile below is not passed on: each node chooses its transport itself)
@@ -159,9 +159,9 @@ def run_variant(name: str, args, domain: int) -> dict:
     use_large_dds_buffers()
     context = Context()
     rclpy.init(context=context, domain_id=domain)
-    from ankle_estimator.hybrid_node import MSG_TYPES, TOPICS
+    from ankle_estimator.nodes.hybrid_node import MSG_TYPES, TOPICS
     from ankle_estimator.contract import CASE_SENSORS
-    from ankle_estimator.sync import SENSORS
+    from ankle_estimator.core.sync import SENSORS
     used = CASE_SENSORS[args.input_case] if name != 'naive' else SENSORS
     unused = [('/' + TOPICS[s], MSG_TYPES[s]) for s in SENSORS if s not in used]
     checker = Checker(context, args.with_truth, unused)

@@ -25,12 +25,12 @@ import numpy as np
 
 from report import write_section
 
-from ankle_estimator.bagio import write_trial_bag
-from ankle_estimator.estimate_bag import write_estimate_bag
-from ankle_estimator.factory import ESTIMATORS
+from ankle_estimator.io.bags import write_trial_bag
+from ankle_estimator.io.estimate_bag import write_estimate_bag
+from ankle_estimator.core.factory import ESTIMATORS
 from ankle_estimator.interface import Estimate
-from ankle_estimator.messages import TYPESTORE
-from ankle_estimator.replay import (ReplayError, build_estimator, node_config, read_input,
+from ankle_estimator.io.messages import TYPESTORE
+from ankle_estimator.replay.pipeline import (ReplayError, build_estimator, node_config, read_input,
                                     replay_bagdata)
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
         f'a subprocess (start, model load, read, estimate, write), best of {args.repeat}; '
         'speed-up = bag duration / wall; CPU = its user + system time (what the wall would be '
         'on an idle core). Breakdown (in one process, seconds; per IMU sample in '
-        'brackets): read = bagio reading and decoding the sensor topics; load = building the '
+        'brackets): read = io.bags reading and decoding the sensor topics; load = building the '
         'estimator (model files); pipeline = the node\'s per-message processing (sync '
         'assembler, waiting rule, resets) with a do-nothing estimator; steps = the estimator\'s '
         'own steps; write = packing and writing the output bag.', '',

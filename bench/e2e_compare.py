@@ -20,11 +20,11 @@ import numpy as np
 
 from report import write_section
 
-from ankle_estimator import metrics as M
-from ankle_estimator.filters.estimators import make_estimator, measurements_from_trial
-from ankle_estimator.hybrid import HybridConfig, HybridEstimator
-from ankle_estimator.lstm.infer import LSTMEstimator
-from ankle_estimator.lstm.io import load_model
+from ankle_estimator.core import metrics as M
+from ankle_estimator.core.filters.estimators import make_estimator, measurements_from_trial
+from ankle_estimator.core.hybrid import HybridConfig, HybridEstimator
+from ankle_estimator.core.lstm.infer import LSTMEstimator
+from ankle_estimator.core.lstm.io import load_model
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
@@ -85,20 +85,20 @@ def table(results: dict) -> str:
 METHOD = """# End-to-end training of the hybrid LSTM-UKF
 
 The paper writes its loss on the filtered state, `L = MSE(x_hat_t, x_true) + lambda KL(N_t || N_prior)`.
-The default hybrid (`ankle_estimator/hybrid.py`) is *two-stage*: the LSTM is trained alone
+The default hybrid (`ankle_estimator/core/hybrid.py`) is *two-stage*: the LSTM is trained alone
 (`ankle_train`), then its outputs are fused by the UKF as pseudo-measurements (angle always, F_z
 while the force sensor is missing, R_t from the predicted variances). The *end-to-end* variant
 fine-tunes that trained LSTM through the filter, so that its outputs and variances are the ones
 that are best after fusion:
 
-* `ankle_estimator/diff_ukf.py`: the hybrid's UKF in torch, batched over sequences and unrolled
+* `ankle_estimator/training/diff_ukf.py`: the hybrid's UKF in torch, batched over sequences and unrolled
   over time: the same exact affine prediction, the same joint linear update (gyro, force sensor,
   accelerometer load, LSTM angle and F_z) with per-measurement NIS gating, the sigma-point update
   of the GRF moment with a guarded Cholesky, the physical bounds. On the same inputs it equals
   `HybridEstimator`'s numpy filter (`test/test_diff_ukf.py`: states to 1e-6 of their range, in
   practice ~1e-12). Not replicated: the online body-mass estimate (the mass is given in training),
   re-initialization on stamp gaps, the end-of-step SPD repair (never triggered on these data).
-* `ankle_estimator/train_e2e.py` (`python -m ankle_estimator.train_e2e`): features -> LSTM ->
+* `ankle_estimator/training/train_e2e.py` (`python -m ankle_estimator.training.train_e2e`): features -> LSTM ->
   pseudo-measurements -> DiffUKF -> loss on the filtered [theta, theta_dot, F_z] in normalized
   units: MSE weighted 3x inside force dropouts, plus lambda = 1e-3 times KL(N(x_hat_t, diag P_t) ||
   N(0, 1)) (the prior is the training population's distribution of each signal). Data: the

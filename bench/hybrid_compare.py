@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from ankle_estimator import metrics
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.estimators import measurements_from_trial
+from ankle_estimator.core import metrics
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

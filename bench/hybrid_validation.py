@@ -17,9 +17,9 @@ import functools
 
 import numpy as np
 
-from ankle_estimator.calibration import calibrate
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.estimators import measurements_from_trial
+from ankle_estimator.core.calibration import calibrate
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

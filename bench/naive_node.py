@@ -27,10 +27,10 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimension
 
 from ankle_estimator.contract import G
-from ankle_estimator.factory import make_estimator
+from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.interface import Measurement
-from ankle_estimator.lstm.model import AnkleLSTM
-from ankle_estimator.timing import DurationStats
+from ankle_estimator.core.lstm.model import AnkleLSTM
+from ankle_estimator.nodes.timing import DurationStats
 
 N_FEATURES = 10      # gyro, acc, 3 force, knee, 4 EMG
 

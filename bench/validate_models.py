@@ -15,8 +15,8 @@ import numpy as np
 
 from hybrid_validation import SEED, SPEEDS, scores
 
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.estimators import measurements_from_trial
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

@@ -1,4 +1,4 @@
-/* ankle_estimator.body_mass.BodyMassEstimator: the body mass from F_z / acc_z over loaded
+/* ankle_estimator.core.body_mass.BodyMassEstimator: the body mass from F_z / acc_z over loaded
  * samples of stepping, the centre of the single-support cluster of those ratios. */
 #include <math.h>
 #include <stdlib.h>

@@ -1,4 +1,4 @@
-/* One step of FilterEstimator.step_with with the FastUKF core (ankle_estimator/filters/
+/* One step of FilterEstimator.step_with with the FastUKF core (ankle_estimator/core/filters/
  * estimators.py and ukf.py): stamp checks and prediction, validation of each sensor value
  * (range, stuck), the scalar measurements (the accelerometer's load pseudo-measurement from the
  * body mass, the angle prior, the caller's extras), per-measurement NIS gating with release

@@ -1,4 +1,4 @@
-/* HybridEstimator.step (ankle_estimator/hybrid.py): the LSTM step, its angle (always) and F_z
+/* HybridEstimator.step (ankle_estimator/core/hybrid.py): the LSTM step, its angle (always) and F_z
  * (while the force sensor is missing; from the second LSTM if there is one) as pseudo-measurements with variances inflated to one
  * independent look per correlation time, the raised Q_t of F_z in dropouts, the UKF step, and
  * the per-user calibration's covariance scales and angle drift variance. The LSTM scales

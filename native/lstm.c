@@ -1,4 +1,4 @@
-/* The hybrid's LSTM (ankle_estimator/lstm/infer.py and features.py): NumpyLSTM.step on the
+/* The hybrid's LSTM (ankle_estimator/core/lstm/infer.py and features.py): NumpyLSTM.step on the
  * prepared weights, LSTMPredictor.step (mean and variance in physical units),
  * FeatureMap.from_measurement (groups, normalization, clipping, missing flags) and
  * LSTMEstimator.step (one LSTM step per model tick, measurements merged between ticks, linear

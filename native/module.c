@@ -1,9 +1,9 @@
-/* ankle_estimator._native: the Python type Estimator around filter.c / hybrid.c.
+/* ankle_estimator.core._native: the Python type Estimator around filter.c / hybrid.c.
  *
  *   Estimator(filter_spec, hybrid_spec, estimate_type, new_matrix, emg_values)
  *
  * filter_spec / hybrid_spec (None for the UKF alone): dicts of numbers, float64 arrays and
- * callables built by ankle_estimator/native.py from the Python reference objects (names as the
+ * callables built by ankle_estimator/core/native.py from the Python reference objects (names as the
  * struct fields in native.h). estimate_type: interface.Estimate; new_matrix(): a new (3, 3)
  * float64 ndarray; emg_values(emg): tuple(float(v) for v in np.ravel(emg)), used for EMG values
  * that are not a float64 buffer.
@@ -679,8 +679,8 @@ static PyMethodDef Estimator_methods[] = {
 
 static PyTypeObject EstimatorType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "ankle_estimator._native.Estimator",
-    .tp_doc = "One UKF or hybrid LSTM-UKF estimator step in C (see ankle_estimator/native.py).",
+    .tp_name = "ankle_estimator.core._native.Estimator",
+    .tp_doc = "One UKF or hybrid LSTM-UKF estimator step in C (see ankle_estimator/core/native.py).",
     .tp_basicsize = sizeof(Estimator),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_new = Estimator_new,
@@ -691,7 +691,7 @@ static PyTypeObject EstimatorType = {
 static struct PyModuleDef native_module = {
     PyModuleDef_HEAD_INIT,
     .m_name = "_native",
-    .m_doc = "C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator.native wraps it).",
+    .m_doc = "C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator.core.native wraps it).",
     .m_size = -1,
 };
 

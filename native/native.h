@@ -1,15 +1,15 @@
-/* The C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator._native).
+/* The C backend of the 'ukf' and 'hybrid' estimators (ankle_estimator.core._native).
  *
  * It ports one estimator step of the Python reference, operation for operation:
- *   filter.c     FilterEstimator.step_with + FastUKF (ankle_estimator/filters/)
- *   body_mass.c  BodyMassEstimator (ankle_estimator/body_mass.py)
+ *   filter.c     FilterEstimator.step_with + FastUKF (ankle_estimator/core/filters/)
+ *   body_mass.c  BodyMassEstimator (ankle_estimator/core/body_mass.py)
  *   lstm.c       NumpyLSTM, LSTMPredictor, FeatureMap.from_measurement, LSTMEstimator.step
- *   hybrid.c     HybridEstimator.step (ankle_estimator/hybrid.py)
+ *   hybrid.c     HybridEstimator.step (ankle_estimator/core/hybrid.py)
  *   linalg.c     the small dense matrix operations they need
  *   module.c     the Python type: specification, Measurement in, Estimate out, counters
  * Nothing of the ankle model is written here: the state size, F(dt), u(dt), Q(dt), the prior,
  * the bounds, the measurement rows and every state index come from Python (see
- * ankle_estimator/native.py), so a changed model needs no change in C.
+ * ankle_estimator/core/native.py), so a changed model needs no change in C.
  */
 #ifndef ANKLE_NATIVE_H
 #define ANKLE_NATIVE_H

@@ -6,10 +6,10 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from ankle_estimator import contract as c
-from ankle_estimator.bagio import (SENSOR_DATA_QOS, BagError, BagWarning, align_to_imu,
+from ankle_estimator.io.bags import (SENSOR_DATA_QOS, BagError, BagWarning, align_to_imu,
                                    iter_measurements, read_sensor_bag, write_trial_bag)
-from ankle_estimator.cdr_layout import FixedLayout
-from ankle_estimator.messages import TYPESTORE, contract_layout, decode, trial_rows
+from ankle_estimator.io.cdr_layout import FixedLayout
+from ankle_estimator.io.messages import TYPESTORE, contract_layout, decode, trial_rows
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
@@ -122,7 +122,7 @@ def test_measurements_one_per_imu_sample_with_gaps_in_dropouts(trial, tmp_path):
 
 
 def test_other_sensor_at_lower_rate_is_attached_once_within_tolerance():
-    from ankle_estimator.bagio import BagData, Series
+    from ankle_estimator.io.bags import BagData, Series
     imu_ns = np.arange(10) * 5_000_000                   # 200 Hz
     grf_ns = np.array([0, 9_000_000, 21_000_000, 50_000_000])   # exact, 1 ms before, 4 ms after
     imu = Series(imu_ns, imu_ns, {'gyro_y': np.zeros(10), 'acc_z': np.zeros(10)})

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ankle_estimator.body_mass import BodyMassEstimator
+from ankle_estimator.core.body_mass import BodyMassEstimator
 from ankle_estimator.contract import G
 from ankle_sim.cohort import get_subject
 from ankle_sim.simulate import simulate_trial

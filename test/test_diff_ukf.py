@@ -5,15 +5,15 @@ import pytest
 import torch
 
 from ankle_estimator.contract import G
-from ankle_estimator.diff_ukf import DiffUKF, FilterInputs, filter_inputs, hybrid_pseudo_measurements
-from ankle_estimator.filters.estimators import measurements_from_trial
-from ankle_estimator.hybrid import HybridConfig, HybridEstimator, hybrid_filter_config
-from ankle_estimator.lstm.dataset import targets
-from ankle_estimator.lstm.features import FeatureMap, Normalization, feature_names, value_names
-from ankle_estimator.lstm.io import load_model, save_model
-from ankle_estimator.lstm.model import AnkleLSTM
-from ankle_estimator.lstm.spec import OUTPUTS
-from ankle_estimator import train_e2e as te
+from ankle_estimator.training.diff_ukf import DiffUKF, FilterInputs, filter_inputs, hybrid_pseudo_measurements
+from ankle_estimator.core.filters.estimators import measurements_from_trial
+from ankle_estimator.core.hybrid import HybridConfig, HybridEstimator, hybrid_filter_config
+from ankle_estimator.training.dataset import targets
+from ankle_estimator.core.lstm.features import FeatureMap, Normalization, feature_names, value_names
+from ankle_estimator.core.lstm.io import load_model, save_model
+from ankle_estimator.core.lstm.model import AnkleLSTM
+from ankle_estimator.core.lstm.spec import OUTPUTS
+from ankle_estimator.training import train_e2e as te
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ankle_estimator import evaluate as ev
-from ankle_estimator.eval_tables import PAPER, build_tables
-from ankle_estimator.eval_test_set import MANIFEST, EvalSetSpec, generate_test_set
+from ankle_estimator.evaluation import evaluate as ev
+from ankle_estimator.evaluation.tables import PAPER, build_tables
+from ankle_estimator.evaluation.test_set import MANIFEST, EvalSetSpec, generate_test_set
 
 SCRIPT = str(Path(sys.executable).with_name('ankle_eval'))
 TINY = EvalSetSpec(subjects=2, duration_s=6.0, walk_speeds_kmh=(1.0, 3.0), calibration_s=8.0,

@@ -1,6 +1,6 @@
 """Issue 6, message faults through the replay tool: every bad input of the issue written into a
 bag with rosbags' own Writer and its Jazzy typestore (not this project's writer), replayed with
-``ankle_replay`` (:func:`ankle_estimator.replay.replay`, the CLI minus argparse, and ``main``).
+``ankle_replay`` (:func:`ankle_estimator.replay.cli.replay`, the CLI minus argparse, and ``main``).
 
 For every fault: the replay succeeds, every estimate it writes is finite with a symmetric
 positive definite covariance and F_z >= 0, the bad messages are rejected and counted in the
@@ -23,9 +23,9 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ankle_estimator import contract as c
-from ankle_estimator.estimate_bag import COVARIANCE_TOPIC, DIAGNOSTICS_TOPIC
-from ankle_estimator.lstm.io import MODELS_DIR, default_model_path
-from ankle_estimator.replay import main, replay
+from ankle_estimator.io.estimate_bag import COVARIANCE_TOPIC, DIAGNOSTICS_TOPIC
+from ankle_estimator.core.lstm.io import MODELS_DIR, default_model_path
+from ankle_estimator.replay.cli import main, replay
 from ankle_sim.cohort import get_subject
 from ankle_sim.simulate import simulate_trial
 
@@ -403,8 +403,8 @@ def test_looped_bag_starts_a_new_timeline_and_replays_the_second_pass_like_the_f
 def test_reset_forgets_the_previous_timeline(name, walk):
     """What the node and replay do on a time jump: after reset() an estimator gives exactly what
     a new one gives (regression: the hybrid kept the LSTM's online body mass of before)."""
-    from ankle_estimator.factory import make_estimator
-    from ankle_estimator.filters.estimators import measurements_from_trial
+    from ankle_estimator.core.factory import make_estimator
+    from ankle_estimator.core.filters.estimators import measurements_from_trial
     other = measurements_from_trial(simulate_trial(get_subject(3), 'walk', 4.0, 6.0, seed=2))
     kwargs = {'model_path': str(MODEL_IV)} if name in ('lstm', 'hybrid') else {}
     used = make_estimator(name, **kwargs)
@@ -502,7 +502,7 @@ class _FailingEstimator:
     """Test double: a real UKF whose step returns NaN at one stamp and raises at another."""
 
     def __init__(self, nan_at: int, raise_at: int):
-        from ankle_estimator.filters.estimators import make_estimator
+        from ankle_estimator.core.filters.estimators import make_estimator
         self.inner, self.name = make_estimator('ukf'), 'failing'
         self.nan_at, self.raise_at = nan_at * 1e-9, raise_at * 1e-9
         self.resets = 0
@@ -523,8 +523,8 @@ class _FailingEstimator:
 def test_a_nan_estimate_or_an_estimator_exception_is_never_written(walk, tmp_path):
     """The node's rule, in replay: a non-finite estimate is not written, an exception skips the
     sample; both reset the estimator and are counted."""
-    from ankle_estimator.bagio import read_sensor_bag
-    from ankle_estimator.replay import node_config, replay_bagdata
+    from ankle_estimator.io.bags import read_sensor_bag
+    from ankle_estimator.replay.pipeline import node_config, replay_bagdata
     bag = read_sensor_bag(write_bag(tmp_path / 'in', trial_messages(walk)), truth=False)
     nan_at, raise_at = int(bag.imu.stamp_ns[K]), int(bag.imu.stamp_ns[K + 50])
     estimator = _FailingEstimator(nan_at, raise_at)
@@ -545,7 +545,7 @@ class PoisonedUKF:
     name = 'ukf'
 
     def __init__(self, stamp: float):
-        from ankle_estimator.filters.estimators import make_estimator
+        from ankle_estimator.core.filters.estimators import make_estimator
         self.inner, self.stamp = make_estimator('ukf'), stamp
 
     def reset(self):
@@ -565,8 +565,8 @@ def test_a_numerical_failure_reinitializes_the_filter_and_is_reported_as_a_filte
                                                                                        tmp_path):
     """The filter re-initializes instead of publishing NaN and says so: its own 'resets' and,
     as hybrid_node counts them, in 'filter_resets'."""
-    from ankle_estimator.bagio import read_sensor_bag
-    from ankle_estimator.replay import node_config, replay_bagdata
+    from ankle_estimator.io.bags import read_sensor_bag
+    from ankle_estimator.replay.pipeline import node_config, replay_bagdata
     bag = read_sensor_bag(write_bag(tmp_path / 'in', trial_messages(walk)), truth=False)
     result = replay_bagdata(bag, PoisonedUKF(bag.imu.stamp_ns[K] * 1e-9), node_config('ukf'))
     assert len(result.series) == walk.n and np.isfinite(result.series.theta).all()

@@ -22,8 +22,8 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin
 from safetensors.numpy import load_file, save_file
 
-from ankle_estimator.bagio import read_sensor_bag, write_trial_bag
-from ankle_estimator.lstm.io import MODELS_DIR
+from ankle_estimator.io.bags import read_sensor_bag, write_trial_bag
+from ankle_estimator.core.lstm.io import MODELS_DIR
 from ankle_sim.cohort import get_subject
 from ankle_sim.simulate import simulate_trial
 from test_faults import MODEL_IV, trial_messages, write_bag
@@ -170,7 +170,7 @@ REPLAY_ERRORS = {
 
 def replay_cli(argv, capsys):
     """``ankle_replay argv`` in this process: (exit code, stdout, stderr)."""
-    from ankle_estimator.replay import main
+    from ankle_estimator.replay.cli import main
     capsys.readouterr()
     rc = main([str(a) for a in argv])
     out, err = capsys.readouterr()
@@ -297,7 +297,7 @@ def test_the_recorder_keeps_every_message_received_before_the_stop(tmp_path, sig
     import rclpy
     from rclpy.context import Context
     from sensor_msgs.msg import Imu
-    from ankle_estimator.hybrid_node import SENSOR_QOS
+    from ankle_estimator.nodes.hybrid_node import SENSOR_QOS
     domain = 102 if sig == signal.SIGINT else 103
     log = tmp_path / 'rec.log'
     bag = tmp_path / 'bag'

@@ -9,11 +9,11 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ankle_estimator.filters import (ESTIMATORS, MEASUREMENTS, N_STATE, FastUKF, FilterConfig, MeasurementFunction,
+from ankle_estimator.core.filters import (ESTIMATORS, MEASUREMENTS, N_STATE, FastUKF, FilterConfig, MeasurementFunction,
                                      ProcessModel, make_estimator)
-from ankle_estimator.filters.kf import KalmanFilter
-from ankle_estimator.filters.model import GRF_Z, THETA, THETA_DOT, MarkovState, widen
-from ankle_estimator.filters.ukf import NumericalFailure, guarded_cholesky, merwe_weights
+from ankle_estimator.core.filters.kf import KalmanFilter
+from ankle_estimator.core.filters.model import GRF_Z, THETA, THETA_DOT, MarkovState, widen
+from ankle_estimator.core.filters.ukf import NumericalFailure, guarded_cholesky, merwe_weights
 from ankle_estimator.interface import Measurement
 
 RNG = np.random.default_rng(12345)
@@ -428,7 +428,7 @@ def test_random_input_never_breaks_the_filter(name, steps):
 @pytest.fixture(scope='module')
 def walk():
     """20 s of walking at 3 km/h of a subject the filters were not tuned on, with a 3 s dropout."""
-    from ankle_estimator.filters import measurements_from_trial
+    from ankle_estimator.core.filters import measurements_from_trial
     from ankle_sim.cohort import get_subject
     from ankle_sim.sensors import Faults
     from ankle_sim.simulate import simulate_trial
@@ -450,8 +450,8 @@ def test_measurements_from_trial_respects_publication_masks(walk):
 def test_estimator_on_simulated_walk(name, walk):
     """Loose bounds (normalized RMSE, % of the true range; measured: theta offset-free ~2,
     theta_dot ~0.6, F_z ~0.35 with the sensor and ~40 inside the dropout, torque ~0.7)."""
-    from ankle_estimator import metrics
-    from ankle_estimator.filters import run_estimator
+    from ankle_estimator.core import metrics
+    from ankle_estimator.core.filters import run_estimator
     trial, ms = walk
     est = make_estimator(name)
     r = run_estimator(est, ms)

@@ -5,12 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ankle_estimator import metrics
-from ankle_estimator.calibration import Calibration, CalibrationError, calibrate, with_dropouts
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.estimators import measurements_from_trial
-from ankle_estimator.filters.model import THETA
-from ankle_estimator.hybrid import THETA_ERROR, HybridConfig, HybridEstimator
+from ankle_estimator.core import metrics
+from ankle_estimator.core.calibration import Calibration, CalibrationError, calibrate, with_dropouts
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
+from ankle_estimator.core.filters.model import THETA
+from ankle_estimator.core.hybrid import THETA_ERROR, HybridConfig, HybridEstimator
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

@@ -24,7 +24,7 @@ from sensor_msgs.msg import Imu, JointState  # noqa: E402
 from std_msgs.msg import Float32MultiArray, Float64MultiArray  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from ankle_estimator.hybrid_node import SENSOR_QOS, HybridNode  # noqa: E402
+from ankle_estimator.nodes.hybrid_node import SENSOR_QOS, HybridNode  # noqa: E402
 from ankle_estimator.interface import Estimate  # noqa: E402
 
 pytestmark = pytest.mark.ros

@@ -7,12 +7,12 @@ import torch
 
 from ankle_estimator.contract import G
 from ankle_estimator.interface import Measurement
-from ankle_estimator.lstm import dataset as ds
-from ankle_estimator.lstm.features import CASE_GROUPS, FeatureMap, feature_names
-from ankle_estimator.lstm.infer import LSTMEstimator, LSTMPredictor
-from ankle_estimator.lstm.io import ModelError, default_model_path, load_model, save_model
-from ankle_estimator.lstm.model import AnkleLSTM
-from ankle_estimator.train import fit_case, parse_args, train_model
+from ankle_estimator.training import dataset as ds
+from ankle_estimator.core.lstm.features import CASE_GROUPS, FeatureMap, feature_names
+from ankle_estimator.core.lstm.infer import LSTMEstimator, LSTMPredictor
+from ankle_estimator.core.lstm.io import ModelError, default_model_path, load_model, save_model
+from ankle_estimator.core.lstm.model import AnkleLSTM
+from ankle_estimator.training.train import fit_case, parse_args, train_model
 from ankle_sim.trial import Trial
 
 RATE = 100.0
@@ -321,7 +321,7 @@ def test_lstm_estimator_on_a_simulated_walk_of_a_new_subject():
 
 
 def test_ankle_train_bad_arguments_fail_with_one_line(capsys):
-    from ankle_estimator.train import main
+    from ankle_estimator.training.train import main
     with pytest.raises(SystemExit) as exit_:
         main(['--case', 'V'])
     assert exit_.value.code == 2 and "invalid choice: 'V'" in capsys.readouterr().err

@@ -1,8 +1,6 @@
 import numpy as np
 
-from ankle_estimator import metrics
-
-
+from ankle_estimator.core import metrics
 def test_nrmse_is_rmse_over_range():
     truth = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
     est = truth + np.array([0.1, -0.1, 0.1, -0.1, 0.1])

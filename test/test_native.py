@@ -11,11 +11,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ankle_estimator.calibration import Calibration
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.estimators import measurements_from_trial
+from ankle_estimator.core.calibration import Calibration
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_estimator.interface import Estimate, Measurement
-from ankle_estimator.native import NativeHybridEstimator, NativeUKFEstimator
+from ankle_estimator.core.native import NativeHybridEstimator, NativeUKFEstimator
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial

@@ -24,7 +24,7 @@ from std_msgs.msg import (Float32MultiArray, MultiArrayDimension,  # noqa: E402
                           MultiArrayLayout)
 
 from ankle_estimator import contract as c  # noqa: E402
-from ankle_estimator.hybrid_node import SENSOR_QOS  # noqa: E402
+from ankle_estimator.nodes.hybrid_node import SENSOR_QOS  # noqa: E402
 from ankle_sim.cohort import get_subject  # noqa: E402
 from ankle_sim.simulate import simulate_trial  # noqa: E402
 from test_hybrid_node import NodeRig  # noqa: E402

@@ -12,14 +12,14 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
-from ankle_estimator.factory import ESTIMATORS, make_estimator
+from ankle_estimator.core.factory import ESTIMATORS, make_estimator
 from ankle_estimator.interface import Estimate
-from ankle_estimator.markers import LegGeometry, centre_of_pressure, grf_arrow, leg_points
-from ankle_estimator.node_params import (DEFAULTS, PARAMETERS, ConfigError, load_node_config,
+from ankle_estimator.ros.markers import LegGeometry, centre_of_pressure, grf_arrow, leg_points
+from ankle_estimator.nodes.params import (DEFAULTS, PARAMETERS, ConfigError, load_node_config,
                                          unknown_parameters)
-from ankle_estimator.ros_convert import (EstimateMessages, LegMarkers, read_float32_array,
+from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, read_float32_array,
                                          read_grf, read_imu, read_joint_state)
-from ankle_estimator.timing import DurationStats
+from ankle_estimator.nodes.timing import DurationStats
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 T = TYPESTORE.types
@@ -156,9 +156,9 @@ def test_defaults_are_valid_and_match_the_shipped_yaml():
 
 
 def test_backend_parameter_selects_the_reference_classes():
-    from ankle_estimator.factory import make_estimator
-    from ankle_estimator.hybrid import HybridEstimator
-    from ankle_estimator.native import NativeHybridEstimator
+    from ankle_estimator.core.factory import make_estimator
+    from ankle_estimator.core.hybrid import HybridEstimator
+    from ankle_estimator.core.native import NativeHybridEstimator
     native = make_estimator(**load_node_config({}).estimator_kwargs())
     python = make_estimator(**load_node_config({'backend': 'python'}).estimator_kwargs())
     assert isinstance(native, NativeHybridEstimator) and isinstance(python, HybridEstimator)

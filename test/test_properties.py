@@ -1,5 +1,5 @@
 """Issue 6, property-based: random message sequences through what the node and replay run per
-message (:class:`~ankle_estimator.sync.MeasurementAssembler`, then the estimator, reset when the
+message (:class:`~ankle_estimator.core.sync.MeasurementAssembler`, then the estimator, reset when the
 assembler starts a new timeline) for each estimator: kf, ekf, ukf, lstm, hybrid.
 
 Two kinds of sequences: a real walk's messages with random faults laid over it (gaps,
@@ -17,10 +17,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ankle_estimator.factory import make_estimator
-from ankle_estimator.filters.model import FilterConfig
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.model import FilterConfig
 from ankle_estimator.interface import Measurement
-from ankle_estimator.sync import MeasurementAssembler, config_for_case
+from ankle_estimator.core.sync import MeasurementAssembler, config_for_case
 from ankle_sim.cohort import get_subject
 from ankle_sim.simulate import simulate_trial
 from test_faults import MODEL_IV

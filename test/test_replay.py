@@ -14,10 +14,11 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ankle_estimator import contract as c
-from ankle_estimator import estimate_bag
-from ankle_estimator.bagio import write_trial_bag
-from ankle_estimator.estimate_bag import COVARIANCE_TOPIC, DIAGNOSTICS_TOPIC, OUTPUT_TYPES
-from ankle_estimator.replay import ReplayError, main, replay
+from ankle_estimator.io import estimate_bag
+from ankle_estimator.io.bags import write_trial_bag
+from ankle_estimator.io.estimate_bag import COVARIANCE_TOPIC, DIAGNOSTICS_TOPIC, OUTPUT_TYPES
+from ankle_estimator.replay.cli import main, replay
+from ankle_estimator.replay.pipeline import ReplayError
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
@@ -415,7 +416,7 @@ def test_replay_error_is_raised_for_existing_output(own_bag, tmp_path):
 
 # --- the hybrid (needs the shipped LSTM model) ----------------------------------------------------
 def _default_model_missing() -> bool:
-    from ankle_estimator.lstm.io import default_model_path
+    from ankle_estimator.core.lstm.io import default_model_path
     return not default_model_path('IV').is_file()
 
 

@@ -13,7 +13,7 @@ import yaml
 from rosbags.rosbag2.metadata import parse_qos
 
 from ankle_estimator import contract as c
-from ankle_estimator.bagio import SENSOR_DATA_QOS, StreamWriter, read_sensor_bag
+from ankle_estimator.io.bags import SENSOR_DATA_QOS, StreamWriter, read_sensor_bag
 from ankle_sim.sim_node import PARAMS, make_simulator, read_config
 
 BIN = Path(sys.executable).parent
@@ -121,8 +121,8 @@ def test_sim_node_and_recorder_in_one_process(tmp_path, monkeypatch):
     import rclpy
     from rclpy.parameter import Parameter
 
-    from ankle_estimator.record import recorder_class
-    from ankle_estimator.ros_messages import make_executor
+    from ankle_estimator.nodes.record import recorder_class
+    from ankle_estimator.ros.runtime import make_executor
     from ankle_sim.sim_node import sim_node_class
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -177,8 +177,8 @@ def test_use_sim_time_stamps_follow_clock(tmp_path, monkeypatch):
     from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
 
-    from ankle_estimator.record import recorder_class
-    from ankle_estimator.ros_messages import make_executor
+    from ankle_estimator.nodes.record import recorder_class
+    from ankle_estimator.ros.runtime import make_executor
     from ankle_sim.sim_node import sim_node_class
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -248,7 +248,7 @@ def test_signals_stop_both_cleanly_and_the_bag_is_complete(tmp_path, sig):
 
 @pytest.mark.ros
 def test_killed_recorder_leaves_a_partial_bag_readable_up_to_the_break(tmp_path):
-    from ankle_estimator.bagio import BagError, BagWarning
+    from ankle_estimator.io.bags import BagError, BagWarning
     env = ros_env(48)
     log = tmp_path / 'rec.log'
     with open(log, 'w') as rec_log:

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from ankle_estimator.contract import CASE_SENSORS
-from ankle_estimator.sync import MeasurementAssembler, SyncConfig, config_for_case
+from ankle_estimator.core.sync import MeasurementAssembler, SyncConfig, config_for_case
 
 DT = 0.001          # 1000 Hz
 T0 = 1000.0         # stamps [s]

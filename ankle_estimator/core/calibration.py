@@ -1,0 +1,147 @@
+"""Per-user calibration, the clinic's workflow: adapt the hybrid to a new user from a short
+calibration walk recorded with a lab reference (``/ankle/ground_truth``, ``/grf/ground_truth``).
+
+What is adapted (all observable from such a walk, none of it from the wearable sensors alone):
+
+* ``body_mass_kg`` -- the online estimate from the force sensor at the end of the walk;
+* ``theta_offset_rad`` -- the user's constant angle offset (prosthesis alignment, the LSTM's
+  bias for this person): the mean of (reference - estimate);
+* ``covariance_scale`` -- per output, the factor on the estimate's variance that makes its 95 %
+  intervals hold 95 % of the reference on this walk: for the angle, for F_z while the force
+  sensor works and for F_z inside dropout windows. To see the dropout case the calibration
+  replays the walk a second time with the force sensor removed in windows of ``dropout_s``
+  every ``dropout_every_s``.
+
+The result is a small JSON file (:meth:`Calibration.save`) that the node's ``calibration``
+parameter and ``ankle_replay --calibration`` load; it holds numbers only.
+"""
+import json
+import math
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+from ankle_estimator.interface import Measurement
+from ankle_estimator.core.metrics import Z95
+
+FORMAT = 'ankle_estimator.calibration/1'
+
+
+class CalibrationError(ValueError):
+    """A calibration that cannot be made or loaded; the message names the file and problem."""
+
+
+@dataclass
+class Calibration:
+    body_mass_kg: Optional[float] = None      # [kg]; None = keep estimating online
+    theta_offset_rad: float = 0.0              # added to the estimated angle [rad]
+    theta_var_scale: float = 1.0               # variance factor of theta [1]
+    grf_var_scale: float = 1.0                 # variance factor of F_z, force sensor working [1]
+    grf_dropout_var_scale: float = 1.0         # variance factor of F_z, force sensor missing [1]
+    source: str = ''                           # what it was made from (bag path)
+    samples: int = 0                           # calibration samples used
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        data = {'format': FORMAT, **asdict(self)}
+        path.write_text(json.dumps(data, indent=2) + '\n')
+        return path
+
+    @classmethod
+    def load(cls, path) -> 'Calibration':
+        path = Path(path)
+        if not path.is_file():
+            raise CalibrationError(f'calibration file {path} does not exist')
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise CalibrationError(f'calibration file {path} is not valid JSON ({err})') from None
+        if not isinstance(data, dict) or data.get('format') != FORMAT:
+            raise CalibrationError(f'calibration file {path} is not an ankle_estimator calibration '
+                                   f'(expected "format": "{FORMAT}")')
+        data.pop('format')
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise CalibrationError(f'calibration file {path} has unknown field(s) {", ".join(unknown)}')
+        cal = cls(**data)
+        for name in ('theta_offset_rad', 'theta_var_scale', 'grf_var_scale', 'grf_dropout_var_scale'):
+            value = getattr(cal, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or \
+                    (name.endswith('scale') and value <= 0):
+                raise CalibrationError(f'calibration file {path}: {name} = {value!r} is not valid')
+        if cal.body_mass_kg is not None and not (isinstance(cal.body_mass_kg, (int, float))
+                                                 and 20.0 <= cal.body_mass_kg <= 300.0):
+            raise CalibrationError(f'calibration file {path}: body_mass_kg = {cal.body_mass_kg!r} '
+                                   'is not a mass in [20, 300] kg')
+        return cal
+
+
+def with_dropouts(measurements: Sequence[Measurement], dropout_s: float, every_s: float
+                  ) -> List[Measurement]:
+    """Copies of ``measurements`` with the force sensor removed for ``dropout_s`` out of every
+    ``every_s`` seconds (starting ``every_s - dropout_s`` after the first stamp)."""
+    if not measurements:
+        return []
+    t0 = measurements[0].stamp
+    out = []
+    for m in measurements:
+        phase = (m.stamp - t0) % every_s
+        if phase >= every_s - dropout_s:
+            m = replace(m, grf_z=None, grf_x=None, grf_torque_y=None)
+        out.append(m)
+    return out
+
+
+def _variance_scale(error: np.ndarray, variance: np.ndarray) -> float:
+    """Factor k on ``variance`` so that 95 % of |error| <= 1.96 sqrt(k variance)."""
+    ok = np.isfinite(error) & np.isfinite(variance) & (variance > 0)
+    if ok.sum() < 20:
+        return 1.0
+    ratio = np.abs(error[ok]) / np.sqrt(variance[ok])
+    return float(max((np.quantile(ratio, 0.95) / Z95) ** 2, 1e-3))
+
+
+def _run(estimator, measurements):
+    estimator.reset()
+    rows = [estimator.step(m) for m in measurements]
+    x = np.array([[e.theta, e.grf_z] for e in rows])
+    var = np.array([[e.covariance[0, 0], e.covariance[2, 2]] for e in rows])
+    return x, var
+
+
+def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: np.ndarray,
+              truth_grf: np.ndarray, source: str = '', dropout_s: float = 1.5,
+              dropout_every_s: float = 5.0) -> Calibration:
+    """Calibrate from a walk: ``measurements`` (one per IMU sample) with the reference
+    ``truth_theta`` [rad] and ``truth_grf`` [N] at the same samples (NaN where unknown).
+
+    ``make_estimator(calibration)`` builds the estimator calibrated with ``calibration`` (the
+    hybrid), with ``body_mass_kg`` and ``body_mass_source`` properties. The offset is measured
+    on an estimator with the identity calibration, i.e. run as calibrated ones run (the hybrid
+    drops its population prior on the angle when calibrated).
+    """
+    truth_theta = np.asarray(truth_theta, dtype=float)
+    truth_grf = np.asarray(truth_grf, dtype=float)
+    if len(measurements) != len(truth_theta) or len(measurements) != len(truth_grf):
+        raise CalibrationError('calibration needs one reference value per IMU sample')
+    if np.isfinite(truth_theta).sum() < 200 or np.isfinite(truth_grf).sum() < 200:
+        raise CalibrationError(f'calibration walk {source or ""} has too little reference data '
+                               '(needs /ankle/ground_truth and /grf/ground_truth)'.replace('  ', ' '))
+    base = make_estimator(Calibration(source=str(source)))
+    x, _ = _run(base, measurements)
+    offset = float(np.nanmean(truth_theta - x[:, 0]))
+    mass = float(base.body_mass_kg) if base.body_mass_source == 'estimated' else None
+    cal = Calibration(body_mass_kg=mass, theta_offset_rad=offset, source=str(source),
+                      samples=len(measurements))
+
+    # variance scales, measured with the offset and mass in place
+    dropped = with_dropouts(measurements, dropout_s, dropout_every_s)
+    missing = np.array([m.grf_z is None for m in dropped])
+    x, var = _run(make_estimator(cal), dropped)
+    cal.theta_var_scale = _variance_scale(truth_theta - x[:, 0], var[:, 0])
+    cal.grf_var_scale = _variance_scale(np.where(missing, np.nan, truth_grf - x[:, 1]), var[:, 1])
+    cal.grf_dropout_var_scale = _variance_scale(np.where(missing, truth_grf - x[:, 1], np.nan), var[:, 1])
+    return cal

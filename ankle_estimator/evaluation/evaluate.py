@@ -1,0 +1,605 @@
+"""ankle_eval: score the estimators on bags with ground truth; the paper's tables and plots.
+
+``ankle_eval [BAGS_OR_DIRS...] [--generate-test-set DIR] [--estimators ...] [--cases ...]
+[--calibration-dir DIR] [--out DIR] [--jobs N]``
+
+Every bag is replayed exactly as ``ankle_replay`` does (:func:`ankle_estimator.replay.pipeline.
+replay_bagdata`: the node's assembler, estimator and resets; the ground-truth topics are read
+for scoring only and never reach the estimator), once per estimator and input case; the
+calibrated hybrid (``hybrid+cal``) runs where a calibration walk of the bag's subject exists.
+Bags run in parallel (one process per core), each trial of a bag is scored on its own.
+
+Scores, per trial (:data:`METRICS`; :mod:`ankle_estimator.core.metrics`): normalized RMSE (% of the
+range of the true signal over the trial) and R^2 of F_z and theta, the offset-free theta figure,
+the same inside force-dropout windows (IMU samples without a /grf message) and with the sensor
+present, and the 95 % interval coverage of the estimator's covariance. The first
+:data:`WARMUP_S` seconds of every bag (the filters start from their prior) are not scored.
+A table cell is the mean +- standard deviation over the trials of its group.
+
+Trial identity (task, speed, subject): the trial list that :func:`ankle_estimator.io.bags.
+write_trial_bag` stores in the bag's metadata; else a sidecar ``BAG.json`` with keys ``task``,
+``speed_kmh``, ``subject_id``; else the bag's name (``walk``/``run``/``sit``, ``<v>kmh``,
+``s<N>``/``subject<N>``).
+
+Directories are searched recursively for bags; a sub-folder named ``calibration`` is not
+evaluated but is the default ``--calibration-dir`` (calibration walks, matched by subject).
+"""
+import argparse
+import json
+import math
+import os
+import re
+import shlex
+import sys
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ankle_estimator import contract as c
+from ankle_estimator.core import metrics
+from ankle_estimator.core.factory import ESTIMATORS, INPUT_CASES
+from ankle_estimator.interface import one_line
+
+PROG = 'ankle_eval'
+CALIBRATED = 'hybrid+cal'         # label of the hybrid calibrated on the subject's walk
+WARMUP_S = 2.0                 # not scored at the start of every bag [s]
+PHASE_BINS = 50                # gait-cycle bins of the error-over-the-cycle plot
+HEEL_STRIKE_FRACTION = 0.05    # heel strike: true F_z rising through this fraction of its peak
+TRACE_STRIDES = 3              # strides shown in the estimate-vs-truth plot
+#: Errors accumulated over the gait cycle: theta offset-free, F_z with / without force sensor.
+PHASE_SIGNALS = ('theta', 'grf_sensor', 'grf_dropout')
+METRICS = ('grf_nrmse', 'grf_r2', 'grf_nrmse_sensor', 'grf_nrmse_dropout', 'grf_cov95',
+           'ankle_nrmse', 'ankle_nrmse_offset_free', 'ankle_r2', 'ankle_nrmse_dropout',
+           'ankle_cov95')
+
+
+class EvalError(Exception):
+    """An expected failure (no bags, bad folder); one-line message."""
+
+
+# --- which bags, which trials -------------------------------------------------------------------
+def _is_bag(path: Path) -> bool:
+    return (path.is_dir() and (path / 'metadata.yaml').is_file()) or \
+        (path.is_file() and path.suffix in ('.mcap', '.db3'))
+
+
+def find_bags(paths, skip_calibration: bool = True) -> list:
+    """Bags named or found (recursively, sorted) under ``paths``; folders named
+    ``calibration`` are skipped when ``skip_calibration``."""
+    out = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise EvalError(f'{p}: no such file or directory')
+        if _is_bag(p):
+            out.append(p)
+        elif p.is_dir():
+            found = _search(p, skip_calibration)
+            if not found:
+                raise EvalError(f'{p}: no bag found in this folder')
+            out += found
+        else:
+            raise EvalError(f'{p}: not a bag (a rosbag2 folder, .mcap or .db3 file) or a folder')
+    return out
+
+
+def _search(folder: Path, skip_calibration: bool) -> list:
+    out = []
+    for child in sorted(folder.iterdir()):
+        if _is_bag(child):
+            out.append(child)
+        elif child.is_dir() and not child.name.endswith('.partial') and \
+                not (skip_calibration and child.name == 'calibration'):
+            out += _search(child, skip_calibration)
+    return out
+
+
+def default_calibration_dir(paths) -> Optional[Path]:
+    """The first ``calibration`` sub-folder of a folder in ``paths``, if any."""
+    for p in map(Path, paths):
+        if p.is_dir() and not _is_bag(p) and (p / 'calibration').is_dir():
+            return p / 'calibration'
+    return None
+
+
+_NAME_PATTERNS = {
+    'task': re.compile(r'(walk|run|sit)', re.I),
+    'speed_kmh': re.compile(r'(\d+(?:[.p]\d+)?)\s*kmh', re.I),
+    'subject_id': re.compile(r'(?:^|[_\-/])(?:s|subj|subject)(\d+)', re.I),
+}
+
+
+def trial_infos(bag) -> list:
+    """Identity and stamp range of every trial in ``bag`` (see the module doc)."""
+    if bag.trials:
+        out = []
+        for t in bag.trials:
+            end = t['start_ns'] + int(round(t['n'] / t['rate_hz'] * 1e9))
+            out.append({'task': t['task'], 'speed_kmh': float(t['speed_kmh']),
+                        'subject': int(t['subject_id']), 'start_ns': int(t['start_ns']),
+                        'end_ns': end, 'body_mass_kg': t.get('body_mass_kg')})
+        return out
+    path = Path(bag.path)
+    info = {}
+    sidecar = path.with_name(path.name + '.json') if path.is_dir() else path.with_suffix('.json')
+    if sidecar.is_file():
+        try:
+            info = json.loads(sidecar.read_text())
+        except (OSError, ValueError) as err:
+            raise EvalError(f'{sidecar}: unreadable sidecar ({err})') from None
+    name = path.stem if path.is_file() else path.name
+    if 'task' not in info:
+        m = _NAME_PATTERNS['task'].search(name)
+        info['task'] = {'walk': 'walk', 'run': 'run', 'sit': 'sit_to_stand'}[
+            m.group(1).lower()] if m else 'unknown'
+    if 'speed_kmh' not in info:
+        m = _NAME_PATTERNS['speed_kmh'].search(name)
+        info['speed_kmh'] = float(m.group(1).replace('p', '.')) if m else float('nan')
+    if 'subject_id' not in info:
+        m = _NAME_PATTERNS['subject_id'].search(name)
+        info['subject_id'] = int(m.group(1)) if m else -1
+    return [{'task': info['task'], 'speed_kmh': float(info['speed_kmh']),
+             'subject': int(info['subject_id']), 'start_ns': None, 'end_ns': None,
+             'body_mass_kg': info.get('body_mass_kg')}]
+
+
+# --- scoring one bag (runs in a worker process) -------------------------------------------------
+@dataclass
+class Job:
+    path: str
+    runs: list                   # (label, estimator name, input case, calibration or None)
+    main_case: str = 'IV'        # the input case of the main tables, gait-cycle and trace plots
+    trace: bool = False          # keep a few strides of signals for the plot
+    warmup_s: float = WARMUP_S
+
+
+@dataclass
+class BagResult:
+    path: str
+    scores: list = field(default_factory=list)    # one dict per (trial, label, case)
+    phase: dict = field(default_factory=dict)     # label -> {PHASE_SIGNALS: (sum_sq, count)}
+    trace: Optional[dict] = None
+    warnings: list = field(default_factory=list)
+    seconds: float = 0.0
+
+
+_ESTIMATORS = {}    # (name, case, calibration) -> estimator, per worker process
+
+
+def _estimator(name: str, case: str, calibration: Optional[str]):
+    """The node's estimator (cached per worker process), calibrated on the walk ``calibration``."""
+    from ankle_estimator.replay.pipeline import (ReplayError, build_estimator, calibration_from_bag,
+                                        node_config)
+    key = (name, case, calibration)
+    if key not in _ESTIMATORS:
+        config = node_config(name, case)
+        try:
+            cal = calibration_from_bag(calibration, config) if calibration else None
+            _ESTIMATORS[key] = (build_estimator(config, cal), config)
+        except ReplayError as err:
+            _ESTIMATORS[key] = err      # do not retry on every bag
+        torch = sys.modules.get('torch')
+        if torch is not None:
+            torch.set_num_threads(1)    # one core per worker process
+    if isinstance(_ESTIMATORS[key], ReplayError):
+        raise _ESTIMATORS[key]
+    return _ESTIMATORS[key]
+
+
+def heel_strikes(grf_true: np.ndarray) -> np.ndarray:
+    """Indices where the true F_z rises through HEEL_STRIKE_FRACTION of its peak."""
+    f = np.nan_to_num(np.asarray(grf_true, float), nan=0.0)
+    peak = float(f.max()) if f.size else 0.0
+    if peak <= 0.0:
+        return np.zeros(0, np.int64)
+    above = f > HEEL_STRIKE_FRACTION * peak
+    return np.flatnonzero(above[1:] & ~above[:-1]) + 1
+
+
+def gait_phase(n: int, strikes: np.ndarray) -> np.ndarray:
+    """Phase in [0, 1) between consecutive heel strikes (NaN outside complete strides)."""
+    phase = np.full(n, np.nan)
+    for a, b in zip(strikes[:-1], strikes[1:]):
+        phase[a:b] = np.arange(b - a) / (b - a)
+    return phase
+
+
+def _std(cov: np.ndarray, i: int) -> np.ndarray:
+    return np.sqrt(np.clip(cov[:, i, i], 0.0, None))
+
+
+def _score(truth_theta, truth_grf, est_theta, est_grf, std_theta, std_grf, scored, dropout):
+    sensor = scored & ~dropout
+    drop = scored & dropout
+    return {
+        'grf_nrmse': metrics.nrmse_pct(truth_grf, est_grf, scored),
+        'grf_r2': metrics.r2(truth_grf, est_grf, scored),
+        'grf_nrmse_sensor': metrics.nrmse_pct(truth_grf, est_grf, sensor),
+        'grf_nrmse_dropout': metrics.nrmse_pct(truth_grf, est_grf, drop),
+        'grf_cov95': metrics.coverage_95(truth_grf, est_grf, std_grf, scored),
+        'ankle_nrmse': metrics.nrmse_pct(truth_theta, est_theta, scored),
+        'ankle_nrmse_offset_free': metrics.offset_free_nrmse_pct(truth_theta, est_theta, scored),
+        'ankle_r2': metrics.r2(truth_theta, est_theta, scored),
+        'ankle_nrmse_dropout': metrics.nrmse_pct(truth_theta, est_theta, drop),
+        'ankle_cov95': metrics.coverage_95(truth_theta, est_theta, std_theta, scored),
+        'n_scored': int(scored.sum()), 'n_dropout': int(drop.sum()),
+    }
+
+
+def score_bag(job: Job) -> BagResult:
+    """Replay ``job.path`` with every run of the job and score each trial against the truth."""
+    from ankle_estimator.io.bags import BagError, align_to_imu, read_sensor_bag
+    from ankle_estimator.replay.pipeline import ReplayError, replay_bagdata
+
+    start = time.perf_counter()
+    out = BagResult(job.path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            bag = read_sensor_bag(job.path)
+        except BagError as err:
+            out.warnings.append(f'skipped: {err}')
+            return out
+    out.warnings += [str(w.message) for w in caught]
+    if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics or bag.imu is None:
+        out.warnings.append(f'skipped {job.path}: no ground truth ({c.ANKLE_TRUTH}, '
+                            f'{c.GRF_TRUTH}) or no {c.IMU}')
+        return out
+    aligned = align_to_imu(bag)
+    truth_theta, truth_grf = aligned.values['theta'], aligned.values['grf_z_true']
+    dropout_all = ~aligned.present[c.GRF]
+    stamp_ns = aligned.stamp_ns
+    try:
+        trials = trial_infos(bag)
+    except EvalError as err:
+        out.warnings.append(f'skipped: {err}')
+        return out
+    units = []
+    first_ns = int(stamp_ns[0])
+    for k, info in enumerate(trials):
+        lo = info['start_ns'] if info['start_ns'] is not None else first_ns
+        hi = info['end_ns'] if info['end_ns'] is not None else int(stamp_ns[-1]) + 1
+        units.append((k, info, (stamp_ns >= lo) & (stamp_ns < hi),
+                      stamp_ns >= first_ns + int(job.warmup_s * 1e9)))
+    for label, name, case, calibration in job.runs:
+        try:
+            est, config = _estimator(name, case, calibration)
+        except ReplayError as err:     # the same for every bag: reported once
+            out.warnings.append(f'{label} (case {case}) not scored: {err}')
+            continue
+        try:
+            result = replay_bagdata(bag, est, config)
+        except ReplayError as err:
+            out.warnings.append(f'{label} (case {case}) not scored on {job.path}: {err}')
+            continue
+        idx = result.imu_index
+        s = result.series
+        est_theta = np.full(len(stamp_ns), np.nan)
+        est_grf = np.full(len(stamp_ns), np.nan)
+        std_theta = np.full(len(stamp_ns), np.nan)
+        std_grf = np.full(len(stamp_ns), np.nan)
+        est_theta[idx], est_grf[idx] = s.theta, s.grf_z
+        std_theta[idx], std_grf[idx] = _std(s.covariance, 0), _std(s.covariance, 2)
+        for k, info, inside, warm in units:
+            scored = warm[inside]
+            row = _score(truth_theta[inside], truth_grf[inside], est_theta[inside],
+                         est_grf[inside], std_theta[inside], std_grf[inside], scored,
+                         dropout_all[inside])
+            row.update(bag=Path(job.path).name, trial=k, task=info['task'],
+                       speed_kmh=info['speed_kmh'], subject=info['subject'], estimator=label,
+                       case=case, n_imu=int(inside.sum()),
+                       n_estimates=int(np.isfinite(est_theta[inside]).sum()))
+            out.scores.append(row)
+            if info['task'] == 'walk' and case == job.main_case:
+                _add_phase(out.phase, label, truth_theta[inside], truth_grf[inside],
+                           est_theta[inside], est_grf[inside], scored, dropout_all[inside])
+        if job.trace and case == job.main_case:
+            out.trace = _add_trace(out.trace, label, units, stamp_ns, truth_theta, truth_grf,
+                                   est_theta, est_grf, std_theta, std_grf, dropout_all)
+    out.seconds = time.perf_counter() - start
+    return out
+
+
+def _add_phase(phase: dict, label, truth_theta, truth_grf, est_theta, est_grf, scored, dropout):
+    """Accumulate squared normalized errors [%^2] per gait-phase bin: theta offset-free (the
+    trial's mean error removed), F_z with the force sensor, F_z inside dropout windows."""
+    ph = gait_phase(len(truth_grf), heel_strikes(truth_grf))
+    ok = scored & np.isfinite(ph) & np.isfinite(est_theta) & np.isfinite(est_grf)
+    if not ok.any():
+        return
+    bins = np.minimum((ph[ok] * PHASE_BINS).astype(int), PHASE_BINS - 1)
+    e_theta = est_theta[ok] - truth_theta[ok]
+    e_theta = 100.0 * (e_theta - e_theta.mean()) / metrics.signal_range(truth_theta)
+    e_grf = 100.0 * (est_grf[ok] - truth_grf[ok]) / metrics.signal_range(truth_grf)
+    drop = dropout[ok]
+    acc = phase.setdefault(label, {k: (np.zeros(PHASE_BINS), np.zeros(PHASE_BINS))
+                                   for k in PHASE_SIGNALS})
+    for key, err, where in (('theta', e_theta, np.ones_like(drop)), ('grf_sensor', e_grf, ~drop),
+                            ('grf_dropout', e_grf, drop)):
+        np.add.at(acc[key][0], bins[where], err[where] ** 2)
+        np.add.at(acc[key][1], bins[where], 1.0)
+
+
+def _add_trace(trace, label, units, stamp_ns, truth_theta, truth_grf, est_theta, est_grf,
+               std_theta, std_grf, dropout):
+    """A window of (up to) TRACE_STRIDES strides of the first walking trial, including a force
+    dropout if the trial has one after the warm-up."""
+    if trace is None:
+        walk = [(info, inside, warm) for _, info, inside, warm in units if info['task'] == 'walk']
+        if not walk:
+            return None
+        info, inside, warm = walk[0]
+        where = np.flatnonzero(inside & warm)
+        strikes = where[0] + heel_strikes(truth_grf[where[0]:where[-1] + 1]) if len(where) else []
+        strides = min(TRACE_STRIDES, len(strikes) - 1)
+        if strides < 1:
+            return None
+        drop = np.flatnonzero(dropout[where]) if len(where) else []
+        first = 0
+        if len(drop):
+            first = max(0, int(np.searchsorted(strikes, where[drop[0]])) - 2)
+        first = min(first, len(strikes) - strides - 1)
+        a, b = int(strikes[first]), int(strikes[first + strides])
+        trace = {'bag_info': info, 't': (stamp_ns[a:b] - stamp_ns[a]) * 1e-9,
+                 'window': (a, b), 'truth_theta': truth_theta[a:b], 'truth_grf': truth_grf[a:b],
+                 'dropout': dropout[a:b], 'estimates': {}}
+    a, b = trace['window']
+    trace['estimates'][label] = {'theta': est_theta[a:b], 'grf': est_grf[a:b],
+                                 'std_theta': std_theta[a:b], 'std_grf': std_grf[a:b]}
+    return trace
+
+
+# --- planning and running the jobs --------------------------------------------------------------
+class _MetadataOnly:
+    """What :func:`trial_infos` needs, from a bag's metadata.yaml without reading messages."""
+
+    def __init__(self, path: Path):
+        from ankle_estimator.io.bags import TRIALS_KEY
+        self.path, self.trials = str(path), []
+        meta = path / 'metadata.yaml'
+        if meta.is_file():
+            import yaml
+            try:
+                info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+                custom = info.get('custom_data') or {}
+                if TRIALS_KEY in custom:
+                    self.trials = json.loads(custom[TRIALS_KEY])
+            except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
+                self.trials = []
+
+
+def calibration_bags(directory) -> dict:
+    """subject -> calibration bag found in ``directory`` (the first one per subject)."""
+    out = {}
+    if directory is None:
+        return out
+    for path in find_bags([directory], skip_calibration=False):
+        subject = trial_infos(_MetadataOnly(path))[0]['subject']
+        out.setdefault(subject, path)
+    return out
+
+
+def plan_jobs(bags: list, estimators, cases, calibrations: dict,
+              warmup_s: float = WARMUP_S) -> list:
+    """One job per bag. The first of ``cases`` is the main one; the others run on bags with
+    walking only; the calibrated hybrid (main case) where the subject has a calibration walk."""
+    jobs, trace_job, best = [], None, math.inf
+    for path in bags:
+        infos = trial_infos(_MetadataOnly(path))
+        walking = any(i['task'] == 'walk' for i in infos)
+        runs = [(name, name, case, None) for name in estimators
+                for case in (cases if walking else cases[:1])]
+        subject = infos[0]['subject']
+        if 'hybrid' in estimators and subject in calibrations:
+            runs.append((CALIBRATED, 'hybrid', cases[0], str(calibrations[subject])))
+        job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s)
+        jobs.append(job)
+        for i in infos:
+            distance = abs(i['speed_kmh'] - 3.0) if i['task'] == 'walk' else math.inf
+            if distance < best:
+                trace_job, best = job, distance
+    if trace_job is not None:
+        trace_job.trace = True
+    return jobs
+
+
+def run_jobs(jobs: list, workers: int, progress: bool = True) -> list:
+    """BagResults of ``jobs`` (in job order), ``workers`` processes in parallel."""
+    from tqdm import tqdm
+    results = {}
+    bar = tqdm(total=len(jobs), desc=PROG, unit='bag', disable=not progress, file=sys.stderr)
+    if workers <= 1 or len(jobs) <= 1:
+        for k, job in enumerate(jobs):
+            results[k] = score_bag(job)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+            futures = {pool.submit(score_bag, job): k for k, job in enumerate(jobs)}
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                bar.update()
+    bar.close()
+    return [results[k] for k in range(len(jobs))]
+
+
+# --- report -------------------------------------------------------------------------------------
+def merge_phase(results: list) -> dict:
+    """Sum the per-bag gait-cycle accumulators: label -> {signal: (sum_sq, count)}."""
+    phase = {}
+    for r in results:
+        for label, signals in r.phase.items():
+            mine = phase.setdefault(label, {k: (np.zeros(PHASE_BINS), np.zeros(PHASE_BINS))
+                                            for k in PHASE_SIGNALS})
+            for key, (total, count) in signals.items():
+                mine[key] = (mine[key][0] + total, mine[key][1] + count)
+    return phase
+
+
+def tables_markdown(tables: list) -> str:
+    parts, section = [], None
+    for name, table in tables:
+        if name != section:
+            parts.append(f'## {name}\n')
+            section = name
+        parts.append(table.markdown())
+    return '\n'.join(parts)
+
+
+def write_report(out: Path, scores: list, tables: list, phase: dict, trace, command: str,
+                 bags: list, seconds: float, main_case: str, test_set: str = '',
+                 code: str = 'unknown') -> dict:
+    """results.md, results/*.csv and img/results_*.png under ``out``; returns the paths.
+    ``code``: the git commit the results were computed with (taken before any output is
+    written, so that rewriting tracked result files does not mark it dirty)."""
+    from ankle_estimator.evaluation.plots import plot_gait_cycle, plot_speed_bars, plot_traces
+    from ankle_estimator.evaluation.tables import write_scores_csv
+
+    csv_dir, img_dir = out / 'results', out / 'img'
+    csv_dir.mkdir(parents=True, exist_ok=True)
+    img_dir.mkdir(parents=True, exist_ok=True)
+    paths = {'csv': [write_scores_csv(scores, csv_dir / 'per_trial.csv')]}
+    paths['csv'] += [t.write_csv(csv_dir) for _, t in tables]
+    images = []
+    if trace is not None:
+        images.append(('Estimate vs truth over a few strides',
+                       plot_traces(trace, img_dir / 'results_traces.png', main_case)))
+    if any(s['task'] == 'walk' for s in scores):
+        images.append(('Error per estimator and walking speed',
+                       plot_speed_bars(scores, img_dir / 'results_speed.png', main_case)))
+    if phase:
+        images.append(('Error over the gait cycle',
+                       plot_gait_cycle(phase, img_dir / 'results_gait_cycle.png', main_case)))
+    paths['png'] = [p for _, p in images]
+    lines = [
+        '# Results: the estimators on held-out simulated subjects', '',
+        'Regenerate everything on this page (tables, CSV, plots) with:', '',
+        '```', command, '```', '',
+        f'{len(bags)} bags, {len({(s["bag"], s["trial"]) for s in scores})} trials, '
+        f'evaluated in {seconds:.0f} s.' + (f' Test set: {test_set}' if test_set else ''), '',
+        'Method: every bag is replayed through the node\'s estimator code exactly as '
+        '`ankle_replay` does (the ground-truth topics are never given to the estimator). '
+        'Normalized RMSE = RMSE / (max - min of the true signal in that trial), in %, the paper\'s '
+        '"RMSE (%)"; offset-free = after removing the trial\'s mean error (a new user\'s constant '
+        'ankle offset is not observable from these sensors); R² = 1 - SS_res / SS_tot. '
+        f'The first {WARMUP_S:g} s of every bag are not scored (filters start from their prior). '
+        'Cells: mean ± standard deviation over trials. "In dropout" = IMU samples without a '
+        '/grf message. The paper\'s numbers (its Tables II and III) come from its own '
+        'recordings and protocol; they are shown for orientation, not as a like-for-like '
+        'comparison. "LSTM+UKF calibrated" = the hybrid after the per-user calibration '
+        '(`ankle_estimator.core.calibration`) on the subject\'s calibration walk, whose reference '
+        'is the only ground truth any estimator sees.', '',
+        f'Code: git {code}; models: the shipped defaults (`ankle_estimator/models/`).',
+        '', 'CSV of every table and of every trial: `results/`.', '',
+        tables_markdown(tables), '## Plots', '']
+    rel = lambda p: os.path.relpath(p, out)   # noqa: E731
+    for title, p in images:
+        lines += [f'### {title}', '', f'![{title}]({rel(p)})', '']
+    paths['md'] = out / 'results.md'
+    paths['md'].write_text('\n'.join(lines))
+    return paths
+
+
+# --- command line -------------------------------------------------------------------------------
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog=PROG, description=(
+        'Score the estimators on bags with ground truth: the paper\'s tables (Markdown, CSV) '
+        'and plots.'))
+    p.add_argument('bags', nargs='*', metavar='BAGS_OR_DIRS',
+                   help='bags (rosbag2 folders, .mcap/.db3 files) or folders searched for bags')
+    p.add_argument('--generate-test-set', metavar='DIR',
+                   help='first write the default test set of held-out simulated subjects to DIR '
+                        '(replacing an earlier test set there) and evaluate it')
+    p.add_argument('--estimators', nargs='+', default=list(ESTIMATORS), choices=ESTIMATORS,
+                   metavar='NAME', help=f'estimators to score (default: all: {" ".join(ESTIMATORS)})')
+    p.add_argument('--cases', nargs='+', default=['IV', 'I', 'II', 'III'], choices=INPUT_CASES,
+                   metavar='C', help='input cases; the first is the one of the main tables, the '
+                                     'others run on walking bags (default: IV I II III)')
+    p.add_argument('--calibration-dir', metavar='DIR',
+                   help='calibration walks, matched to bags by subject (default: a "calibration" '
+                        'folder inside a given folder); adds the calibrated hybrid')
+    p.add_argument('--out', default='ankle_eval_results', metavar='DIR',
+                   help='where results.md, results/*.csv and img/*.png go '
+                        '(default: ankle_eval_results)')
+    p.add_argument('--jobs', type=int, default=os.cpu_count() or 1, metavar='N',
+                   help='bags evaluated in parallel (default: the number of cores)')
+    p.add_argument('--warmup', type=float, default=WARMUP_S, metavar='S',
+                   help=f'seconds at the start of each bag not scored (default {WARMUP_S:g})')
+    p.add_argument('--no-progress', action='store_true', help='no progress bars')
+    args = p.parse_args(argv)
+    if not args.bags and not args.generate_test_set:
+        p.error('give bags or folders, or --generate-test-set DIR')
+    if args.jobs < 1:
+        p.error('--jobs must be >= 1')
+    if not (args.warmup >= 0):
+        p.error('--warmup must be >= 0')
+    return args
+
+
+def evaluate(args, command: str, spec=None) -> dict:
+    """Run the evaluation described by ``args`` (``spec``: the test set to generate, default
+    :class:`~ankle_estimator.evaluation.test_set.EvalSetSpec`); returns the written paths."""
+    from ankle_estimator.evaluation.tables import build_tables
+    from ankle_estimator.evaluation.test_set import EvalSetSpec, describe, generate_test_set
+
+    start, code = time.perf_counter(), _git_commit()
+    paths, test_set = list(args.bags), ''
+    if args.generate_test_set:
+        spec = spec or EvalSetSpec()
+        try:
+            generate_test_set(args.generate_test_set, spec, progress=not args.no_progress)
+        except (FileExistsError, OSError, ValueError) as err:
+            raise EvalError(one_line(err)) from None
+        paths.insert(0, args.generate_test_set)
+        test_set = describe(spec)
+    bags = find_bags(paths)
+    cal_dir = args.calibration_dir or default_calibration_dir(paths)
+    if cal_dir is not None and not Path(cal_dir).is_dir():
+        raise EvalError(f'{cal_dir}: calibration folder does not exist')
+    calibrations = calibration_bags(cal_dir)
+    cases = list(dict.fromkeys(args.cases))
+    jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup)
+    results = run_jobs(jobs, args.jobs, progress=not args.no_progress)
+    for message in dict.fromkeys(w for r in results for w in r.warnings):
+        print(f'{PROG}: warning: {one_line(message)}', file=sys.stderr)
+    scores = [s for r in results for s in r.scores]
+    if not scores:
+        raise EvalError('no bag could be scored (bags need /imu and the ground-truth topics)')
+    tables = build_tables(scores, cases[0])
+    print(tables_markdown(tables))
+    trace = next((r.trace for r in results if r.trace is not None), None)
+    out = Path(args.out)
+    try:
+        return write_report(out, scores, tables, merge_phase(results), trace, command, bags,
+                            time.perf_counter() - start, cases[0], test_set, code)
+    except OSError as err:
+        raise EvalError(f'{out}: cannot write the results ({one_line(err)})') from None
+
+
+def _git_commit() -> str:
+    from ankle_estimator.core.lstm.io import git_commit
+    return git_commit()
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse_args(argv)
+    command = shlex.join([PROG] + list(argv))
+    try:
+        paths = evaluate(args, command)
+    except EvalError as err:
+        print(f'{PROG}: error: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
+    print(f'{PROG}: wrote {paths["md"]}, {len(paths["csv"])} CSV and {len(paths["png"])} PNG '
+          f'files', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

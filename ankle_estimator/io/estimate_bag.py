@@ -1,0 +1,161 @@
+"""Write an estimator's outputs as a rosbag2 MCAP bag (metadata version 9), fast and atomically.
+
+Topics and messages are those the node publishes (see :mod:`ankle_estimator.contract`):
+``/ankle/estimate`` JointState ``["ankle"]`` (position theta [rad], velocity theta_dot [rad/s],
+effort torque [N m]), ``/grf/estimate`` WrenchStamped frame ``ankle`` (force.z = F_z [N],
+torque.y = GRF moment about the ankle [N m]), the 3x3 covariance over [theta, theta_dot, F_z] and
+``/diagnostics``. Every estimate carries the header stamp of its IMU sample and is logged at that
+sample's log time.
+
+The fixed-layout messages are packed all at once with :class:`~ankle_estimator.io.cdr_layout.
+FixedLayout`; the bag is written by :class:`~ankle_estimator.io.bags.StreamWriter` as
+``OUT.partial/OUT`` and renamed to ``OUT`` only when complete; an interrupted write deletes the
+partial folder, so it leaves no bag that looks complete.
+"""
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rosbags.interfaces import QosReliability
+
+from ankle_estimator import contract
+from ankle_estimator.io.bags import SENSOR_DATA_QOS, StreamWriter, topic_name
+from ankle_estimator.io.cdr_layout import FixedLayout
+
+
+@dataclass
+class EstimateSeries:
+    """One row per IMU sample; stamps are the IMU message's own ``header.stamp``."""
+    stamp_sec: np.ndarray       # int32 [s]
+    stamp_nanosec: np.ndarray   # uint32 [ns]
+    log_time_ns: np.ndarray     # int64 [ns], the IMU message's bag log time
+    theta: np.ndarray           # [rad]
+    theta_dot: np.ndarray       # [rad/s]
+    grf_z: np.ndarray           # [N]
+    torque: np.ndarray          # [N m]
+    covariance: np.ndarray      # (n, 3, 3) over [theta, theta_dot, F_z]
+
+    def __len__(self) -> int:
+        return len(self.theta)
+
+
+@dataclass
+class DiagnosticsRecord:
+    """One /diagnostics message, stamped and logged like estimate ``index``."""
+    index: int                  # row of the EstimateSeries whose stamp it carries
+    statuses: list = field(default_factory=list)  # (name, 'ok'|'warn'|'error', message, {key: value})
+
+
+#: QoS of the node's estimate publishers (reliable) as ``ros2 bag record`` stores it.
+OUTPUT_QOS = (SENSOR_DATA_QOS[0]._replace(reliability=QosReliability.RELIABLE),)
+#: Output topics and their ROS message types (what the node publishes).
+COVARIANCE_TOPIC = '/ankle/estimate/covariance'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+OUTPUT_TYPES = {
+    contract.ANKLE_ESTIMATE: 'sensor_msgs/msg/JointState',
+    contract.GRF_ESTIMATE: 'geometry_msgs/msg/WrenchStamped',
+    COVARIANCE_TOPIC: 'std_msgs/msg/Float64MultiArray',
+    DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
+}
+
+
+def _templates(typestore) -> dict:
+    """One message per fixed-layout output topic, shaped like every message it will carry, in
+    the order the node publishes them for one estimate (covariance, joint state, wrench)."""
+    t = typestore.types
+    header = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
+                                      frame_id='')
+    grf_header = t['std_msgs/msg/Header'](stamp=header.stamp, frame_id=contract.GRF_FRAME)
+    zero3 = t['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.0)
+    dim = t['std_msgs/msg/MultiArrayDimension']
+    one = np.zeros(1)
+    return {
+        COVARIANCE_TOPIC: t['std_msgs/msg/Float64MultiArray'](
+            layout=t['std_msgs/msg/MultiArrayLayout'](
+                dim=[dim(label='row', size=3, stride=9), dim(label='col', size=3, stride=3)],
+                data_offset=0),
+            data=np.zeros(9)),
+        contract.ANKLE_ESTIMATE: t['sensor_msgs/msg/JointState'](
+            header=header, name=[contract.ANKLE_JOINT], position=one, velocity=one, effort=one),
+        contract.GRF_ESTIMATE: t['geometry_msgs/msg/WrenchStamped'](
+            header=grf_header, wrench=t['geometry_msgs/msg/Wrench'](force=zero3, torque=zero3)),
+    }
+
+
+def _columns(series: 'EstimateSeries') -> dict:
+    """Leaf values of every fixed-layout output topic, one row per IMU sample."""
+    stamp = {'header.stamp.sec': series.stamp_sec, 'header.stamp.nanosec': series.stamp_nanosec}
+    return {
+        contract.ANKLE_ESTIMATE: {**stamp, 'position': series.theta[:, None],
+                                  'velocity': series.theta_dot[:, None],
+                                  'effort': series.torque[:, None]},
+        contract.GRF_ESTIMATE: {**stamp, 'wrench.force.z': series.grf_z,
+                                'wrench.torque.y': series.torque},
+        COVARIANCE_TOPIC: {'data': np.asarray(series.covariance, float).reshape(len(series), 9)},
+    }
+
+
+_LEVELS = {'ok': 0, 'warn': 1, 'error': 2}   # diagnostic_msgs/DiagnosticStatus levels
+
+
+def _text(value) -> str:
+    return f'{value:.6g}' if isinstance(value, float) else str(value)
+
+
+def _diagnostic_array(typestore, series: EstimateSeries, record: DiagnosticsRecord,
+                      hardware_id: str):
+    t = typestore.types
+    i = record.index
+    stamp = t['builtin_interfaces/msg/Time'](sec=int(series.stamp_sec[i]),
+                                             nanosec=int(series.stamp_nanosec[i]))
+    return t['diagnostic_msgs/msg/DiagnosticArray'](
+        header=t['std_msgs/msg/Header'](stamp=stamp, frame_id=''),
+        status=[t['diagnostic_msgs/msg/DiagnosticStatus'](
+            level=_LEVELS[level], name=name, message=message, hardware_id=hardware_id,
+            values=[t['diagnostic_msgs/msg/KeyValue'](key=str(k), value=_text(v))
+                    for k, v in values.items()])
+            for name, level, message, values in record.statuses])
+
+
+def write_estimate_bag(out: Path, series: EstimateSeries, diagnostics: list, typestore,
+                       hardware_id: str, namespace: str = '') -> Path:
+    """Write ``series`` and ``diagnostics`` to the new rosbag2 MCAP bag ``out``, atomically.
+
+    The estimate topics go under ``namespace`` (as a node started in it publishes them),
+    ``/diagnostics`` stays absolute. Raises BagError if ``out`` exists.
+    """
+    columns = _columns(series)
+    topics = {_name(t, namespace): OUTPUT_TYPES[t] for t in OUTPUT_TYPES}
+    packed = []
+    for topic, template in _templates(typestore).items():
+        layout = FixedLayout(typestore, OUTPUT_TYPES[topic], template)
+        packed.append((_name(topic, namespace), layout.pack(len(series), columns[topic])))
+    log_times = series.log_time_ns.tolist()
+    rows = [(topic, memoryview(r.tobytes()), r.shape[1]) for topic, r in packed]
+    diagnostics_at = {}
+    for record in diagnostics:
+        diagnostics_at.setdefault(record.index, []).append(record)
+    diagnostics_type = OUTPUT_TYPES[DIAGNOSTICS_TOPIC]
+    writer = None
+    try:
+        writer = StreamWriter(out)
+        write = writer.write
+        for topic, msgtype in topics.items():
+            writer.add_topic(topic, msgtype, OUTPUT_QOS)
+        for i, log_time in enumerate(log_times):
+            for topic, data, size in rows:   # in the node's publishing order
+                write(topic, log_time, data[i * size:(i + 1) * size])
+            for record in diagnostics_at.get(i, ()):
+                msg = _diagnostic_array(typestore, series, record, hardware_id)
+                write(DIAGNOSTICS_TOPIC, log_time, typestore.serialize_cdr(msg, diagnostics_type))
+        return writer.close()
+    except BaseException:
+        if writer is not None:     # our own partial bag: nothing that looks complete stays
+            writer.abort()
+            shutil.rmtree(writer.partial, ignore_errors=True)
+        raise
+
+
+def _name(topic: str, namespace: str) -> str:
+    return topic if topic == DIAGNOSTICS_TOPIC else topic_name(topic, namespace)

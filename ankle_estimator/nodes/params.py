@@ -1,0 +1,164 @@
+"""The parameters of ``hybrid_node``: names, defaults, what is allowed, and their validation.
+
+No ROS here: the node reads its parameter values into a plain dict and calls
+:func:`load_node_config`, which returns a :class:`NodeConfig` or raises :class:`ConfigError`
+whose message is one line naming the parameter and what is allowed. Parameters under the
+``filter.`` prefix (``filter.alpha``, ...) are passed through to
+:func:`ankle_estimator.core.factory.make_estimator` as keyword arguments, which validates them.
+"""
+from dataclasses import dataclass
+import math
+from typing import Any, Dict, Tuple
+
+from ankle_estimator.contract import INPUT_CASES
+from ankle_estimator.core.factory import BACKENDS, ESTIMATORS
+from ankle_estimator.core.sync import SENSORS, SyncConfig, config_for_case
+
+ESTIMATOR_PREFIX = 'filter.'
+EXECUTORS = ('events', 'single')
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: Any
+    help: str
+    choices: Tuple = ()
+    minimum: float = None        # inclusive lower bound for numbers
+    positive: bool = False       # number must be > 0
+
+
+PARAMETERS = (
+    Param('estimator', 'hybrid', 'which estimator runs', choices=ESTIMATORS),
+    Param('backend', 'native', "native: the hybrid's and the ukf's step in C; python: the "
+          'reference classes (the same numbers, ~13x slower)', choices=BACKENDS),
+    Param('input_case', 'IV', "sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, "
+          'IV all (unused sensors are not subscribed)', choices=INPUT_CASES),
+    Param('model_path', '', "LSTM model file; '' = the shipped default of the input case (for "
+          "case IV the hybrid then takes F_z in dropouts from the shipped end-to-end model)"),
+    Param('calibration', '', "per-user calibration file produced by calibration; '' = none"),
+    Param('body_mass_kg', 0.0, 'user body mass [kg]; 0 = estimate online', minimum=0.0),
+    Param('imu_timeout_s', 0.1, 'IMU silent this long [s] = reported as an error', positive=True),
+    Param('grf_timeout_s', 0.05, 'force sensor left out after this silence [s]', positive=True),
+    Param('knee_timeout_s', 0.1, 'knee encoder left out after this silence [s]', positive=True),
+    Param('emg_timeout_s', 0.1, 'EMG left out after this silence [s]', positive=True),
+    Param('hold_sensors', '', "comma-separated sensors (grf, knee, emg) whose last value is reused "
+          "until its timeout instead of once; '' = none"),
+    Param('sync_tolerance_s', 0.0005, 'a stamped value up to this much newer than the IMU sample '
+          'is fused with it [s]', minimum=0.0),
+    Param('emg_tolerance_s', 0.0005, 'the same for EMG, which has no header: it is stamped '
+          'by its arrival relative to the latest IMU sample [s]', minimum=0.0),
+    Param('max_wait_s', 0.001, 'longest wait for sensors due at an IMU stamp before estimating '
+          'without them [s]; 0 = never wait', minimum=0.0),
+    Param('max_future_s', 0.5, 'stamps further ahead of the node clock are rejected [s]; '
+          '0 = no check', minimum=0.0),
+    Param('time_jump_s', 0.1, 'a backward stamp step larger than this resets the estimator [s]',
+          minimum=0.0),
+    Param('max_gap_s', 1.0, 'an IMU gap larger than this resets the estimator [s]', positive=True),
+    Param('imu_frame_id', 'imu', "required frame_id of /imu; '' = any"),
+    Param('grf_frame_id', 'ankle', "required frame_id of /grf; '' = any"),
+    Param('publish_markers', True, 'publish the sagittal leg MarkerArray'),
+    Param('marker_rate_hz', 30.0, 'MarkerArray rate [Hz]', positive=True),
+    Param('marker_frame_id', 'ankle', 'frame of the markers (the shank/ankle frame)'),
+    Param('body_height_m', 1.70, 'user height [m], sets the drawn segment lengths', positive=True),
+    Param('diagnostics_period_s', 1.0, '/diagnostics period [s]', positive=True),
+    Param('executor', 'events', 'rclpy executor: events (EventsExecutor) or single '
+          '(SingleThreadedExecutor)', choices=EXECUTORS),
+)
+DEFAULTS = {p.name: p.default for p in PARAMETERS}
+#: Parameters every rclpy node has; never reported as unknown.
+ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+class ConfigError(ValueError):
+    """A parameter value that is not allowed; the message is one line naming it."""
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    estimator: str
+    backend: str
+    input_case: str
+    model_path: str           # '' = default
+    calibration: str          # '' = none
+    body_mass_kg: float       # 0 = online
+    imu_timeout_s: float
+    sync: SyncConfig
+    max_wait_s: float
+    publish_markers: bool
+    marker_rate_hz: float
+    marker_frame_id: str
+    body_height_m: float
+    diagnostics_period_s: float
+    executor: str
+    estimator_params: Dict[str, Any]
+
+    def estimator_kwargs(self) -> Dict[str, Any]:
+        """Arguments of :func:`ankle_estimator.core.factory.make_estimator` for this configuration."""
+        return dict(name=self.estimator, backend=self.backend, input_case=self.input_case,
+                    model_path=self.model_path or None, calibration=self.calibration or None,
+                    body_mass_kg=self.body_mass_kg or None, **self.estimator_params)
+
+
+def _check(p: Param, value):
+    expected = type(p.default)
+    if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, expected):
+        raise ConfigError(f"parameter '{p.name}': expected a {expected.__name__}, "
+                          f'got {value!r} ({type(value).__name__})')
+    if p.choices and value not in p.choices:
+        raise ConfigError(f"parameter '{p.name}': {value!r} is not allowed; allowed: "
+                          + ', '.join(p.choices))
+    if expected is float:
+        if not math.isfinite(value):
+            raise ConfigError(f"parameter '{p.name}': must be finite, got {value!r}")
+        if p.positive and not value > 0:
+            raise ConfigError(f"parameter '{p.name}': must be > 0, got {value!r}")
+        if p.minimum is not None and value < p.minimum:
+            raise ConfigError(f"parameter '{p.name}': must be >= {p.minimum:g}, got {value!r}")
+    return value
+
+
+def unknown_parameters(names) -> list:
+    """Names that are neither node parameters, ``filter.*`` nor rclpy's own."""
+    return sorted(n for n in names if n not in DEFAULTS and n not in ROS_PARAMETERS
+                  and not n.startswith(ESTIMATOR_PREFIX) and not n.startswith('qos_overrides.'))
+
+
+def load_node_config(values: Dict[str, Any]) -> NodeConfig:
+    """Validate ``values`` (parameter name -> value; missing ones take their default)."""
+    v = {p.name: _check(p, values.get(p.name, p.default)) for p in PARAMETERS}
+    hold = tuple(s.strip() for s in v['hold_sensors'].split(',') if s.strip())
+    bad = [s for s in hold if s not in SENSORS]
+    if bad:
+        raise ConfigError(f"parameter 'hold_sensors': unknown sensor(s) {', '.join(bad)}; "
+                          f"allowed: {', '.join(SENSORS)}")
+    sync = config_for_case(
+        v['input_case'],
+        timeouts={s: v[f'{s}_timeout_s'] for s in SENSORS},
+        tolerance_s=v['sync_tolerance_s'], emg_tolerance_s=v['emg_tolerance_s'],
+        hold=frozenset(hold), max_future_s=v['max_future_s'], time_jump_s=v['time_jump_s'],
+        max_gap_s=v['max_gap_s'],
+        frames={'imu': v['imu_frame_id'], 'grf': v['grf_frame_id']})
+    estimator_params = {k[len(ESTIMATOR_PREFIX):]: val for k, val in values.items()
+                        if k.startswith(ESTIMATOR_PREFIX)}
+    return NodeConfig(
+        estimator=v['estimator'], backend=v['backend'], input_case=v['input_case'], model_path=v['model_path'],
+        calibration=v['calibration'], body_mass_kg=v['body_mass_kg'],
+        imu_timeout_s=v['imu_timeout_s'], sync=sync, max_wait_s=v['max_wait_s'],
+        publish_markers=v['publish_markers'], marker_rate_hz=v['marker_rate_hz'],
+        marker_frame_id=v['marker_frame_id'], body_height_m=v['body_height_m'],
+        diagnostics_period_s=v['diagnostics_period_s'], executor=v['executor'],
+        estimator_params=estimator_params)
+
+
+def parameter_table() -> str:
+    """The parameters as a Markdown table (for --help and the README)."""
+    rows = ['| parameter | default | meaning |', '|---|---|---|']
+    for p in PARAMETERS:
+        allowed = ' (' + ' \\| '.join(p.choices) + ')' if p.choices else ''
+        rows.append(f'| `{p.name}` | `{p.default!r}` | {p.help}{allowed} |')
+    rows.append(f'| `{ESTIMATOR_PREFIX}*` | – | passed to the estimator '
+                '(e.g. `filter.alpha`, see FilterConfig) |')
+    return '\n'.join(rows)

@@ -1,0 +1,129 @@
+"""ankle_replay: run the node's estimator over a recorded bag and write its outputs as a bag.
+
+``ankle_replay IN OUT [--estimator NAME] [--input-case C] [--model PATH] [--calibration CAL]
+[--namespace NS] [--body-mass KG] [--params-file YAML] [--no-progress]``
+
+The replay itself is :func:`ankle_estimator.replay.pipeline.replay_bagdata` (see its module);
+this is the command line and the output bag (:mod:`ankle_estimator.io.estimate_bag`).
+"""
+import argparse
+import signal
+import sys
+from pathlib import Path
+from typing import Optional
+
+from ankle_estimator import contract as c
+from ankle_estimator.core.factory import ESTIMATORS, INPUT_CASES
+from ankle_estimator.interface import one_line
+from ankle_estimator.io.bags import BagError
+from ankle_estimator.io.estimate_bag import write_estimate_bag
+from ankle_estimator.io.messages import TYPESTORE
+from ankle_estimator.nodes.params import ConfigError, unknown_parameters
+from ankle_estimator.replay.pipeline import (PROG, ReplayError, ReplayResult, build_estimator,
+                                             calibration_from_bag, is_bag_path, load_params_file,
+                                             node_config, read_input, replay_bagdata)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised like KeyboardInterrupt so that partial output is cleaned up."""
+
+
+def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optional[str] = None,
+           model: Optional[str] = None, calibration: Optional[str] = None, namespace: str = '',
+           body_mass_kg: Optional[float] = None, progress: bool = True,
+           params_file: Optional[str] = None) -> ReplayResult:
+    """Replay bag ``in_path`` through the node's ``estimator`` and write bag ``out_path``.
+
+    Settings: hybrid_node's defaults, then the node parameter file ``params_file``, then the
+    arguments not None. ``calibration``: a calibration walk of the user (a bag with ground
+    truth; the estimator is calibrated on it first) or a calibration file (passed to the
+    estimator as the node's ``calibration`` parameter)."""
+    out_path = Path(out_path)
+    if out_path.exists():
+        raise ReplayError(f'{out_path}: exists already, not overwriting')
+    walk = calibration is not None and is_bag_path(calibration)
+    parameters = load_params_file(params_file) if params_file else {}
+    unknown = unknown_parameters(parameters)
+    if unknown:
+        print(f'{PROG}: warning: {params_file}: ignoring unknown parameter(s): {", ".join(unknown)}',
+              file=sys.stderr)
+    if walk:
+        parameters['calibration'] = ''
+    try:
+        config = node_config(estimator, input_case, model, None if walk else calibration,
+                             body_mass_kg, parameters)
+    except ConfigError as err:
+        raise ReplayError(f'{params_file}: {one_line(err)}' if params_file
+                          else one_line(err)) from None
+    bag = read_input(in_path, namespace)
+    if bag.imu is None:
+        raise ReplayError(f'{in_path}: no {c.IMU} messages, nothing to step the estimator on')
+    cal = calibration_from_bag(calibration, config, namespace) if walk else None
+    est = build_estimator(config, cal)
+    result = replay_bagdata(bag, est, config, progress=progress)
+    if not len(result.series):
+        raise ReplayError(f'{in_path}: the estimator produced no estimate '
+                          f'({result.counters["samples_skipped"]} IMU samples rejected)')
+    try:
+        write_estimate_bag(out_path, result.series, result.diagnostics, TYPESTORE, PROG, namespace)
+    except BagError as err:
+        raise ReplayError(one_line(err)) from None
+    except OSError as err:
+        raise ReplayError(f'{out_path}: cannot write ({one_line(err)})') from None
+    return result
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog=PROG, description=(
+        'Run the estimator of hybrid_node over a recorded bag (its ground truth is never read) '
+        'and write the estimates as a rosbag2 MCAP bag.'))
+    p.add_argument('input', metavar='IN', help='rosbag2 folder (MCAP or sqlite3) or .mcap file')
+    p.add_argument('output', metavar='OUT', help='new bag folder to write (must not exist)')
+    p.add_argument('--estimator', choices=ESTIMATORS, help='default: hybrid (as the node)')
+    p.add_argument('--input-case', choices=INPUT_CASES,
+                   help='sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, IV all '
+                        '(default: IV)')
+    p.add_argument('--model', help='LSTM model file (default: the shipped model of the case)')
+    p.add_argument('--calibration', metavar='CAL',
+                   help='calibration walk of the user (a bag with ground truth: the estimator is '
+                        'calibrated on it first) or a calibration file')
+    p.add_argument('--namespace', default='', help='contract topics under this namespace')
+    p.add_argument('--body-mass', type=float, metavar='KG',
+                   help='user body mass [kg] (default: estimated online)')
+    p.add_argument('--params-file', metavar='YAML',
+                   help="hybrid_node's parameter file (e.g. config/hybrid_node.yaml): replay with "
+                        "the node's settings; the options above override it")
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return p.parse_args(argv)
+
+
+def _terminate(signum, frame):
+    raise Terminated()
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        result = replay(args.input, args.output, args.estimator, args.input_case, args.model,
+                        args.calibration, args.namespace, args.body_mass,
+                        progress=not args.no_progress, params_file=args.params_file)
+    except ReplayError as err:
+        print(f'{PROG}: error: {err}', file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, Terminated) as exc:
+        # only a complete bag is ever renamed to OUT, and OUT did not exist before the replay
+        done = Path(args.output).exists()
+        print(f'{PROG}: interrupted, ' + (f'after {args.output} was complete' if done
+                                          else 'no output written'), file=sys.stderr)
+        return 130 if isinstance(exc, KeyboardInterrupt) else 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    n = result.counters
+    print(f'{PROG}: wrote {args.output}: {n["estimates_published"]} estimates, '
+          f'{n["samples_skipped"]} IMU samples skipped, {n["filter_resets"]} resets')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

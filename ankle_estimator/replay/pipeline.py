@@ -1,0 +1,368 @@
+"""The node's estimator over a recorded bag, without ROS (what ``ankle_replay`` runs).
+
+IN is read with :func:`ankle_estimator.io.bags.read_sensor_bag` (rosbag2 folder, MCAP or sqlite3,
+metadata v8/v9, or a bare ``.mcap``) *without* its ground-truth topics, so the estimator cannot
+see them. Its sensor messages are fed in bag log-time order (= the order a node received them)
+through what ``hybrid_node`` runs per message (:class:`NodePipeline`): the same
+:class:`~ankle_estimator.core.sync.MeasurementAssembler` (validation, fusion by stamp, waiting up to
+``max_wait_s`` for the sensors due at an IMU stamp), the same estimator from
+:func:`~ankle_estimator.core.factory.make_estimator`, the same resets (time jump, non-finite estimate,
+estimator exception) and the node's parameters (:mod:`ankle_estimator.nodes.params`: its
+defaults, or its YAML file with ``--params-file``).
+Waiting is measured in log time: a pending IMU sample is estimated when its sensors have
+arrived, when the next IMU message arrives, or when a message logged more than ``max_wait_s``
+after it arrives.
+
+The replay (written by ``ankle_replay`` as a rosbag2 MCAP bag, :mod:`ankle_estimator.io.estimate_bag`) has one
+estimate per IMU sample that the node would estimate, with that sample's header stamp, and
+``/diagnostics`` once per second of bag time. The output depends only on the inputs (no wall
+clock), so replaying twice gives the same bag.
+"""
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ankle_estimator import contract as c
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, report_problems, report_rates,
+                                       sensor_statuses)
+from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
+                                       one_line)
+from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor_bag
+from ankle_estimator.io.estimate_bag import DiagnosticsRecord, EstimateSeries
+from ankle_estimator.nodes.params import DEFAULTS, NodeConfig, load_node_config
+
+PROG = 'ankle_replay'
+_IMU, _GRF, _KNEE, _EMG = 0, 1, 2, 3
+_KIND_TOPIC = {_IMU: c.IMU, _GRF: c.GRF, _KNEE: c.KNEE, _EMG: c.EMG}
+_SENSOR_KIND = {'grf': _GRF, 'knee': _KNEE, 'emg': _EMG}
+_PROGRESS_MIN_SAMPLES = 20000     # show a progress bar from this many IMU samples on
+_PROGRESS_EVERY = 2000            # IMU samples between progress-bar updates
+
+
+class ReplayError(Exception):
+    """An expected failure of a replay (bad input, model, output path); one-line message."""
+
+
+@dataclass
+class ReplayResult:
+    """Estimates of one replay, one row per estimated IMU sample, and its diagnostics."""
+    series: EstimateSeries
+    imu_index: np.ndarray       # row of bag.imu (stamp-sorted) each estimate belongs to
+    diagnostics: list           # DiagnosticsRecord, ~1 per second of bag time
+    counters: dict              # final counters of the node pipeline
+
+
+def node_config(estimator: Optional[str] = None, input_case: Optional[str] = None,
+                model: Optional[str] = None, calibration: Optional[str] = None,
+                body_mass_kg: Optional[float] = None, parameters: Optional[dict] = None
+                ) -> NodeConfig:
+    """The node's configuration: hybrid_node's defaults, updated with ``parameters`` (node
+    parameter name -> value, e.g. from its YAML file), then with the arguments not None."""
+    values = dict(DEFAULTS, **(parameters or {}))
+    given = {'estimator': estimator, 'input_case': input_case,
+             'model_path': None if model is None else str(model),
+             'calibration': None if calibration is None else str(calibration),
+             'body_mass_kg': None if body_mass_kg is None else float(body_mass_kg)}
+    values.update({k: v for k, v in given.items() if v is not None})
+    return load_node_config(values)
+
+
+def load_params_file(path) -> dict:
+    """hybrid_node's parameters from a ROS 2 parameter YAML file (as ``config/hybrid_node.yaml``:
+    ``<node name or /**>: ros__parameters: {...}``), nested names flattened with dots."""
+    import yaml
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise ReplayError(f'{path}: cannot read the parameter file ({one_line(err)})') from None
+    nodes = {k: v['ros__parameters'] for k, v in (data or {}).items()
+             if isinstance(data, dict) and isinstance(v, dict)
+             and isinstance(v.get('ros__parameters'), dict)} if isinstance(data, dict) else {}
+    for key in ('hybrid_node', '/hybrid_node', '/**'):
+        if key in nodes:
+            break
+    else:
+        if len(nodes) != 1:
+            raise ReplayError(f'{path}: no "hybrid_node: ros__parameters:" section')
+        key = next(iter(nodes))
+    return flatten_dotted(nodes[key])
+
+
+class NodePipeline:
+    """hybrid_node's per-message processing (``_on_imu``, ``_feed``, ``_process_pending``,
+    diagnostics) on bag messages, without ROS: validation and matching by the assembler, one
+    estimator step per accepted IMU sample, the node's resets and counters."""
+
+    def __init__(self, estimator, config: NodeConfig, imu_stamp_ns: np.ndarray,
+                 imu_log_ns: np.ndarray, imu_gyro: list, imu_acc: list, imu_frames=None):
+        self.estimator, self.config = estimator, config
+        self.assembler = MeasurementAssembler(config.sync)
+        self._stamp = (imu_stamp_ns * 1e-9).tolist()     # [s], as the node computes it
+        self._log_ns = imu_log_ns.tolist()
+        self._gyro, self._acc = imu_gyro, imu_acc
+        self._frames = imu_frames
+        self._estimator_resets = 0      # the estimator's own re-initializations before resets
+        self.max_wait_ns = int(round(config.max_wait_s * 1e9))
+        self.pending: Optional[int] = None
+        self.rows: list = []            # (imu index, Estimate)
+        self.diagnostics: list = []
+        self.skipped = self.nonfinite = self.time_jumps = self.errors = 0
+        self.last_error = ''
+        self._period_ns = int(round(config.diagnostics_period_s * 1e9))
+        self._next_diag_ns: Optional[int] = None
+        self._rate_counts, self._rate_ns = {}, None
+
+    # --- messages, in log-time order -------------------------------------------------------
+    def run(self, events, sensor_values: dict, progress=None) -> None:
+        """Process ``events`` = (kind, index, log_ns) lists in log-time order: IMU messages as
+        ``_on_imu``, the others as ``_feed`` (``sensor_values[kind]`` = (sensor name, stamps or
+        None, values)); a pending IMU sample is processed when complete, when the next IMU
+        message comes, or when a message logged more than ``max_wait_s`` after it arrives (the
+        node's wait timer). ``progress``: a tqdm bar advanced by IMU samples."""
+        assembler, log_of, stamp_of = self.assembler, self._log_ns, self._stamp
+        wait_ns, never_wait = self.max_wait_ns, self.max_wait_ns <= 0
+        feed, is_complete, process = assembler.feed, assembler.is_complete, self.process_pending
+        done = 0
+        for kind, i, log_ns in zip(*events):
+            if self.pending is not None and log_ns - log_of[self.pending] > wait_ns:
+                process()
+            if kind == _IMU:
+                if self.pending is not None:
+                    process()
+                self.pending = i
+                if never_wait or is_complete(stamp_of[i]):
+                    process()
+                done += 1
+                if progress is not None and done % _PROGRESS_EVERY == 0:
+                    progress.update(_PROGRESS_EVERY)
+            else:
+                sensor, stamps, values, frames = sensor_values[kind]
+                feed(sensor, None if stamps is None else stamps[i], values[i],
+                     None if frames is None else frames[i], now=log_ns * 1e-9)
+                if self.pending is not None and is_complete(stamp_of[self.pending]):
+                    process()
+        if self.pending is not None:
+            process()
+        if progress is not None:
+            progress.update(done - progress.n)
+
+    # --- one sample ----------------------------------------------------------------------------
+    def process_pending(self) -> None:
+        i, self.pending = self.pending, None
+        log_ns = self._log_ns[i]
+        m = self.assembler.on_imu(self._stamp[i], self._gyro[i], self._acc[i],
+                                  None if self._frames is None else self._frames[i],
+                                  now=log_ns * 1e-9)
+        if m is None:
+            self.skipped += 1
+        else:
+            if self.assembler.jumped:
+                self.time_jumps += 1
+                self._reset()
+            try:
+                est = self.estimator.step(m)
+            except Exception as exc:   # noqa: BLE001 -- the node survives any estimator failure
+                self._reset()
+                self.errors += 1
+                self.skipped += 1
+                self.last_error = f'imu: {type(exc).__name__}: {exc}'
+                est = None
+            if est is not None and not estimate_is_finite(est):
+                self.nonfinite += 1
+                self.skipped += 1
+                self._reset()
+            elif est is not None:
+                self.rows.append((i, est))
+        self._maybe_diagnostics(log_ns)
+
+    def _reset(self) -> None:
+        """Reset the estimator, keeping the count of its own re-initializations (as the node)."""
+        self._estimator_resets += int(health_values(self.estimator).get('resets', 0))
+        self.estimator.reset()
+
+    # --- diagnostics, once per diagnostics_period_s of bag time ---------------------------------
+    def _maybe_diagnostics(self, log_ns: int) -> None:
+        if self._next_diag_ns is None:
+            self._next_diag_ns = log_ns + self._period_ns
+            self._rate_ns = log_ns
+            return
+        if log_ns < self._next_diag_ns or not self.rows:
+            return
+        periods = (log_ns - self._next_diag_ns) // self._period_ns + 1
+        self._next_diag_ns += periods * self._period_ns
+        self.diagnostics.append(DiagnosticsRecord(len(self.rows) - 1, self.statuses(log_ns)))
+
+    @property
+    def counters(self) -> dict:
+        return {'estimator': self.config.estimator, 'input_case': self.config.input_case,
+                'estimates_published': len(self.rows), 'samples_skipped': self.skipped,
+                'nonfinite_estimates': self.nonfinite, 'time_jumps': self.time_jumps,
+                'filter_resets': (self.time_jumps + self.nonfinite + self.errors + self._estimator_resets
+                                  + int(health_values(self.estimator).get('resets', 0))),
+                'callback_errors': self.errors, 'last_error': self.last_error}
+
+    def statuses(self, log_ns: int) -> list:
+        """``(name, level, message, values)`` per status: the sensor statuses as hybrid_node
+        publishes them (rates in bag time); the estimator status with the replay's counters and
+        the estimator's health unprefixed, without compute-time figures (which would make the
+        output vary)."""
+        report = self.assembler.report()
+        elapsed = max((log_ns - self._rate_ns) * 1e-9, 1e-9)
+        rates, self._rate_counts = report_rates(report, len(self.rows), self._rate_counts, elapsed)
+        self._rate_ns = log_ns
+        values = {'estimate_rate_hz': rates['estimates'], **self.counters,
+                  **health_values(self.estimator)}
+        problems = report_problems(report)
+        if self.errors:
+            problems.append(f'{self.errors} estimator errors')
+        return [(f'{PROG}: estimator', 'warn' if problems else 'ok', '; '.join(problems) or 'ok',
+                 values)] + sensor_statuses(PROG, report, rates)
+
+
+def _events(bag: BagData, sensors) -> tuple:
+    """(kind, index, log_ns) of every message the node would receive, in log-time order.
+
+    Messages logged at the same time (a simulator publishing one sample on every topic) come
+    as GRF, knee, EMG, IMU: the IMU sample, last, finds its sample's values already there."""
+    kinds, index, logs = [], [], []
+    for kind in tuple(_SENSOR_KIND[s] for s in SENSORS if s in sensors) + (_IMU,):
+        series = bag.get(_KIND_TOPIC[kind])
+        if series is None or not len(series):
+            continue
+        kinds.append(np.full(len(series), kind, np.int64))
+        index.append(np.arange(len(series)))
+        logs.append(series.log_ns)
+    kinds, index, logs = (np.concatenate(x) for x in (kinds, index, logs))
+    tie = np.where(kinds == _IMU, 1 + max(_SENSOR_KIND.values()), kinds)
+    order = np.lexsort((index, tie, logs))
+    return kinds[order], index[order], logs[order]
+
+
+def replay_bagdata(bag: BagData, estimator, config: NodeConfig,
+                   progress: bool = False) -> ReplayResult:
+    """Run ``estimator`` (reset first) over the sensor topics of ``bag`` as the node would."""
+    imu = bag.imu
+    if imu is None or not len(imu):
+        raise ReplayError(f'{bag.path}: no {c.IMU} messages, nothing to step the estimator on')
+    estimator.reset()
+    frames = lambda s: s.values['frame_id'].tolist() if 'frame_id' in s.values else None  # noqa: E731
+    pipe = NodePipeline(estimator, config, imu.stamp_ns, imu.log_ns, imu['gyro_y'].tolist(),
+                        imu['acc_z'].tolist(), frames(imu))
+    values = {}
+    grf = bag.get(c.GRF)
+    if grf is not None:
+        values[_GRF] = 'grf', (grf.stamp_ns * 1e-9).tolist(), list(zip(
+            grf['force_z'].tolist(), grf['force_x'].tolist(), grf['torque_y'].tolist())), frames(grf)
+    knee = bag.get(c.KNEE)
+    if knee is not None:
+        values[_KNEE] = 'knee', (knee.stamp_ns * 1e-9).tolist(), knee['joint_state'].tolist(), None
+    emg = bag.get(c.EMG)
+    if emg is not None:     # no header: stamped by its arrival (log) time, as in the node
+        values[_EMG] = 'emg', None, emg['values'].tolist(), None
+    kinds, index, logs = _events(bag, config.sync.enabled)
+    bar = _progress_bar(len(imu), progress)
+    try:
+        pipe.run((kinds.tolist(), index.tolist(), logs.tolist()), values, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return ReplayResult(_series(pipe.rows, imu), np.array([i for i, _ in pipe.rows], np.int64),
+                        pipe.diagnostics, pipe.counters)
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled or total < _PROGRESS_MIN_SAMPLES:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit='sample', desc=PROG, file=sys.stderr, mininterval=0.5,
+                dynamic_ncols=True)
+
+
+def _series(rows: list, imu) -> EstimateSeries:
+    index = np.array([i for i, _ in rows], np.int64)
+    stamp = imu.stamp_ns[index]
+    sec, nanosec = np.divmod(stamp, 1_000_000_000)
+    ests = [e for _, e in rows]
+    column = {k: np.array([getattr(e, k) for e in ests], float)
+              for k in ('theta', 'theta_dot', 'grf_z', 'torque')}
+    cov = np.array([e.covariance for e in ests], float).reshape(len(ests), 3, 3)
+    return EstimateSeries(sec.astype(np.int32), nanosec.astype(np.uint32),
+                          imu.log_ns[index].astype(np.int64), covariance=cov, **column)
+
+
+def build_estimator(config: NodeConfig, calibration=None):
+    """The node's estimator for ``config`` (with a :class:`~ankle_estimator.core.calibration.
+    Calibration` object if given); a bad model or calibration -> ReplayError."""
+    kwargs = config.estimator_kwargs()
+    if calibration is not None:
+        kwargs['calibration'] = calibration
+    try:
+        return make_estimator(**kwargs)
+    except (ValueError, OSError) as err:
+        raise ReplayError(one_line(err)) from None
+    except NotImplementedError as err:
+        raise ReplayError(f'estimator {config.estimator!r} is not available yet ({err})') from None
+
+
+class _MeasurementRecorder:
+    """Stands in for the estimator to collect the Measurements the node's pipeline makes."""
+    name = 'recorder'
+
+    def __init__(self):
+        self.measurements = []
+        self._estimate = Estimate(0.0, 0.0, 0.0, 0.0, 0.0, np.eye(3))
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, m):
+        self.measurements.append(m)
+        return self._estimate
+
+
+def is_bag_path(path) -> bool:
+    """A rosbag2 folder or an .mcap/.db3 file (as opposed to a calibration file)."""
+    path = Path(path)
+    return (path.is_dir() and (path / 'metadata.yaml').is_file()) or \
+        path.suffix in ('.mcap', '.db3') or (path.is_dir() and any(path.glob('*.mcap')))
+
+
+def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
+    """Per-user calibration of ``config``'s estimator from the calibration walk ``path`` (a bag
+    with the ground-truth topics): the walk goes through the node's pipeline, the truth serves
+    as the reference (:func:`ankle_estimator.core.calibration.calibrate`)."""
+    from ankle_estimator.core.calibration import calibrate
+    try:
+        bag = read_sensor_bag(path, namespace=namespace, truth=True)
+    except BagError as err:
+        raise ReplayError(f'calibration walk: {one_line(err)}') from None
+    if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
+        raise ReplayError(f'{path}: a calibration walk needs {c.ANKLE_TRUTH} and {c.GRF_TRUTH}')
+    recorder = _MeasurementRecorder()
+    index = replay_bagdata(bag, recorder, config).imu_index
+    truth = align_to_imu(bag).values
+    make = lambda cal: build_estimator(config, cal)   # noqa: E731
+    try:
+        return calibrate(make, recorder.measurements, truth['theta'][index],
+                         truth['grf_z_true'][index], source=str(path))
+    except ValueError as err:
+        raise ReplayError(one_line(err)) from None
+
+
+def read_input(path, namespace: str = '') -> BagData:
+    """The sensor topics of bag ``path`` (no ground truth); warnings go to stderr as one line."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            bag = read_sensor_bag(path, namespace=namespace, truth=False)
+        except BagError as err:
+            raise ReplayError(one_line(err)) from None
+    for w in caught:
+        print(f'{PROG}: warning: {one_line(w.message)}', file=sys.stderr)
+    return bag
