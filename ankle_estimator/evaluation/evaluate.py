@@ -13,13 +13,21 @@ Scores, per trial (:data:`METRICS`; :mod:`ankle_estimator.core.metrics`): normal
 range of the true signal over the trial) and R^2 of F_z and theta, the offset-free theta figure,
 the same inside force-dropout windows (IMU samples without a /grf message) and with the sensor
 present, and the 95 % interval coverage of the estimator's covariance. The first
-:data:`WARMUP_S` seconds of every bag (the filters start from their prior) are not scored.
-A table cell is the mean +- standard deviation over the trials of its group.
+:data:`WARMUP_S` seconds of every bag (the filters start from their prior) are not scored, only
+the first :data:`SHORT_WARMUP_S` of a bag shorter than :data:`SHORT_BAG_S` (an overground lab
+trial of one stride). Ground truth may cover only part of a bag (imported lab recordings: the
+reference is valid only where the foot is on a force plate or in swing): only samples with truth
+are scored. A table cell is the mean +- standard deviation over the trials of its group.
 
-Trial identity (task, speed, subject): the trial list that :func:`ankle_estimator.io.bags.
-write_trial_bag` stores in the bag's metadata; else a sidecar ``BAG.json`` with keys ``task``,
-``speed_kmh``, ``subject_id``; else the bag's name (``walk``/``run``/``sit``, ``<v>kmh``,
-``s<N>``/``subject<N>``).
+Trial identity (dataset, subject, task, speed): a sidecar ``BAG.json`` (``ankle_import`` writes
+one; keys ``dataset``, ``subject``, ``task``, ``speed_kmh``, ``body_mass_kg``) overrides the trial
+list that :func:`ankle_estimator.io.bags.write_trial_bag` stores in the bag's metadata; without
+either, the bag's name (``walk``/``run``/``sit``, ``<v>kmh``, ``s<N>``/``subject<N>``); what
+nothing says is "unknown". Simulated bags are dataset "simulated".
+
+Force-sensor dropouts: simulated bags have their own; ``--grf-dropout A:B`` removes the /grf
+messages between fractions A and B of every bag's duration before it is replayed (real
+recordings have none), so that "in dropout" can be scored on any bag.
 
 Directories are searched recursively for bags; a sub-folder named ``calibration`` is not
 evaluated but is the default ``--calibration-dir`` (calibration walks, matched by subject).
@@ -48,6 +56,9 @@ from ankle_estimator.interface import one_line
 PROG = 'ankle_eval'
 CALIBRATED = 'hybrid+cal'         # label of the hybrid calibrated on the subject's walk
 WARMUP_S = 2.0                 # not scored at the start of every bag [s]
+SHORT_WARMUP_S = 0.3           # ... of a bag shorter than SHORT_BAG_S [s]
+SHORT_BAG_S = 10.0
+AUTO_CASE = 'auto'             # per bag, the richest input case its sensor topics allow
 PHASE_BINS = 50                # gait-cycle bins of the error-over-the-cycle plot
 HEEL_STRIKE_FRACTION = 0.05    # heel strike: true F_z rising through this fraction of its peak
 TRACE_STRIDES = 3              # strides shown in the estimate-vs-truth plot
@@ -63,45 +74,20 @@ class EvalError(Exception):
 
 
 # --- which bags, which trials -------------------------------------------------------------------
-def _is_bag(path: Path) -> bool:
-    return (path.is_dir() and (path / 'metadata.yaml').is_file()) or \
-        (path.is_file() and path.suffix in ('.mcap', '.db3'))
-
-
 def find_bags(paths, skip_calibration: bool = True) -> list:
-    """Bags named or found (recursively, sorted) under ``paths``; folders named
-    ``calibration`` are skipped when ``skip_calibration``."""
-    out = []
-    for p in map(Path, paths):
-        if not p.exists():
-            raise EvalError(f'{p}: no such file or directory')
-        if _is_bag(p):
-            out.append(p)
-        elif p.is_dir():
-            found = _search(p, skip_calibration)
-            if not found:
-                raise EvalError(f'{p}: no bag found in this folder')
-            out += found
-        else:
-            raise EvalError(f'{p}: not a bag (a rosbag2 folder, .mcap or .db3 file) or a folder')
-    return out
-
-
-def _search(folder: Path, skip_calibration: bool) -> list:
-    out = []
-    for child in sorted(folder.iterdir()):
-        if _is_bag(child):
-            out.append(child)
-        elif child.is_dir() and not child.name.endswith('.partial') and \
-                not (skip_calibration and child.name == 'calibration'):
-            out += _search(child, skip_calibration)
-    return out
+    """:func:`ankle_estimator.io.bags.find_bags`, its errors as EvalError."""
+    from ankle_estimator.io.bags import BagError, find_bags as find
+    try:
+        return find(paths, skip_calibration)
+    except BagError as err:
+        raise EvalError(str(err)) from None
 
 
 def default_calibration_dir(paths) -> Optional[Path]:
     """The first ``calibration`` sub-folder of a folder in ``paths``, if any."""
+    from ankle_estimator.io.bags import is_bag
     for p in map(Path, paths):
-        if p.is_dir() and not _is_bag(p) and (p / 'calibration').is_dir():
+        if p.is_dir() and not is_bag(p) and (p / 'calibration').is_dir():
             return p / 'calibration'
     return None
 
@@ -113,38 +99,86 @@ _NAME_PATTERNS = {
 }
 
 
+def _sidecar(path: Path) -> dict:
+    sidecar = path.with_name(path.name + '.json') if path.is_dir() else path.with_suffix('.json')
+    if not sidecar.is_file():
+        return {}
+    try:
+        info = json.loads(sidecar.read_text())
+    except (OSError, ValueError) as err:
+        raise EvalError(f'{sidecar}: unreadable sidecar ({one_line(err)})') from None
+    if not isinstance(info, dict):
+        raise EvalError(f'{sidecar}: the sidecar is not a JSON object')
+    return info
+
+
+def _number(value, default=float('nan')) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return default
+
+
 def trial_infos(bag) -> list:
     """Identity and stamp range of every trial in ``bag`` (see the module doc)."""
+    path = Path(bag.path)
+    side = _sidecar(path)
     if bag.trials:
         out = []
         for t in bag.trials:
             end = t['start_ns'] + int(round(t['n'] / t['rate_hz'] * 1e9))
-            out.append({'task': t['task'], 'speed_kmh': float(t['speed_kmh']),
-                        'subject': int(t['subject_id']), 'start_ns': int(t['start_ns']),
-                        'end_ns': end, 'body_mass_kg': t.get('body_mass_kg')})
-        return out
-    path = Path(bag.path)
-    info = {}
-    sidecar = path.with_name(path.name + '.json') if path.is_dir() else path.with_suffix('.json')
-    if sidecar.is_file():
-        try:
-            info = json.loads(sidecar.read_text())
-        except (OSError, ValueError) as err:
-            raise EvalError(f'{sidecar}: unreadable sidecar ({err})') from None
-    name = path.stem if path.is_file() else path.name
-    if 'task' not in info:
+            out.append({'dataset': 'simulated', 'task': t['task'],
+                        'speed_kmh': float(t['speed_kmh']), 'subject': int(t['subject_id']),
+                        'start_ns': int(t['start_ns']), 'end_ns': end,
+                        'body_mass_kg': t.get('body_mass_kg')})
+    else:
+        name = path.stem if path.is_file() else path.name
         m = _NAME_PATTERNS['task'].search(name)
-        info['task'] = {'walk': 'walk', 'run': 'run', 'sit': 'sit_to_stand'}[
-            m.group(1).lower()] if m else 'unknown'
-    if 'speed_kmh' not in info:
+        task = {'walk': 'walk', 'run': 'run', 'sit': 'sit_to_stand'}[m.group(1).lower()] if m \
+            else 'unknown'
         m = _NAME_PATTERNS['speed_kmh'].search(name)
-        info['speed_kmh'] = float(m.group(1).replace('p', '.')) if m else float('nan')
-    if 'subject_id' not in info:
+        speed = float(m.group(1).replace('p', '.')) if m else float('nan')
         m = _NAME_PATTERNS['subject_id'].search(name)
-        info['subject_id'] = int(m.group(1)) if m else -1
-    return [{'task': info['task'], 'speed_kmh': float(info['speed_kmh']),
-             'subject': int(info['subject_id']), 'start_ns': None, 'end_ns': None,
-             'body_mass_kg': info.get('body_mass_kg')}]
+        out = [{'dataset': 'unknown', 'task': task, 'speed_kmh': speed,
+                'subject': int(m.group(1)) if m else -1, 'start_ns': None, 'end_ns': None,
+                'body_mass_kg': None}]
+    for info in out if side else ():
+        info['dataset'] = str(side.get('dataset', info['dataset']))
+        info['task'] = str(side.get('task', info['task']))
+        info['speed_kmh'] = _number(side.get('speed_kmh', info['speed_kmh']))
+        subject = side.get('subject', side.get('subject_id', info['subject']))
+        info['subject'] = subject if isinstance(subject, int) else str(subject)
+        info['body_mass_kg'] = _number(side.get('body_mass_kg'), info['body_mass_kg'])
+    return out
+
+
+def auto_case(topics) -> str:
+    """The richest input case (IV, I, III, II, in that order) whose sensor topics all have
+    messages in ``topics``; III when none fits (its missing sensors then count as dropouts)."""
+    from ankle_estimator.contract import CASE_SENSORS
+    have = {s for s, topic in (('grf', c.GRF), ('knee', c.KNEE), ('emg', c.EMG)) if topic in topics}
+    for case in ('IV', 'I', 'III', 'II'):
+        if set(CASE_SENSORS[case]) <= have:
+            return case
+    return 'III'
+
+
+def without_grf(bag, start_fraction: float, end_fraction: float):
+    """A copy of ``bag`` without the /grf messages stamped between fractions ``start_fraction``
+    and ``end_fraction`` of the IMU's stamp span (a force-sensor dropout)."""
+    from dataclasses import replace
+    from ankle_estimator.io.bags import Series
+    grf = bag.get(c.GRF)
+    if grf is None:
+        return bag
+    first, last = int(bag.imu.stamp_ns[0]), int(bag.imu.stamp_ns[-1])
+    lo = first + start_fraction * (last - first)
+    hi = first + end_fraction * (last - first)
+    keep = (grf.stamp_ns < lo) | (grf.stamp_ns > hi)
+    topics = dict(bag.topics)
+    topics[c.GRF] = Series(grf.stamp_ns[keep], grf.log_ns[keep],
+                           {k: v[keep] for k, v in grf.values.items()})
+    return replace(bag, topics=topics)
 
 
 # --- scoring one bag (runs in a worker process) -------------------------------------------------
@@ -154,7 +188,9 @@ class Job:
     runs: list                   # (label, estimator name, input case, calibration or None)
     main_case: str = 'IV'        # the input case of the main tables, gait-cycle and trace plots
     trace: bool = False          # keep a few strides of signals for the plot
-    warmup_s: float = WARMUP_S
+    warmup_s: Optional[float] = None   # None: WARMUP_S, SHORT_WARMUP_S for a short bag
+    grf_dropout: Optional[tuple] = None  # (start, end) fractions of the bag without /grf
+    model: Optional[str] = None  # LSTM model of lstm and hybrid (None: the shipped default)
 
 
 @dataclass
@@ -170,13 +206,15 @@ class BagResult:
 _ESTIMATORS = {}    # (name, case, calibration) -> estimator, per worker process
 
 
-def _estimator(name: str, case: str, calibration: Optional[str]):
-    """The node's estimator (cached per worker process), calibrated on the walk ``calibration``."""
+def _estimator(name: str, case: str, calibration: Optional[str], model: Optional[str] = None):
+    """The node's estimator (cached per worker process), calibrated on the walk ``calibration``;
+    ``model``: the LSTM of lstm and hybrid (None: the shipped default of ``case``)."""
     from ankle_estimator.replay.pipeline import (ReplayError, build_estimator, calibration_from_bag,
-                                        node_config)
-    key = (name, case, calibration)
+                                                 node_config)
+    model = model if name in ('lstm', 'hybrid') else None
+    key = (name, case, calibration, model)
     if key not in _ESTIMATORS:
-        config = node_config(name, case)
+        config = node_config(name, case, model)
         try:
             cal = calibration_from_bag(calibration, config) if calibration else None
             _ESTIMATORS[key] = (build_estimator(config, cal), config)
@@ -249,10 +287,17 @@ def score_bag(job: Job) -> BagResult:
         out.warnings.append(f'skipped {job.path}: no ground truth ({c.ANKLE_TRUTH}, '
                             f'{c.GRF_TRUTH}) or no {c.IMU}')
         return out
+    if job.grf_dropout is not None:
+        bag = without_grf(bag, *job.grf_dropout)
     aligned = align_to_imu(bag)
     truth_theta, truth_grf = aligned.values['theta'], aligned.values['grf_z_true']
     dropout_all = ~aligned.present[c.GRF]
     stamp_ns = aligned.stamp_ns
+    warmup_s = job.warmup_s
+    if warmup_s is None:
+        short = (int(stamp_ns[-1]) - int(stamp_ns[0])) * 1e-9 < SHORT_BAG_S
+        warmup_s = SHORT_WARMUP_S if short else WARMUP_S
+    bag_case = auto_case(bag.topics)
     try:
         trials = trial_infos(bag)
     except EvalError as err:
@@ -264,10 +309,12 @@ def score_bag(job: Job) -> BagResult:
         lo = info['start_ns'] if info['start_ns'] is not None else first_ns
         hi = info['end_ns'] if info['end_ns'] is not None else int(stamp_ns[-1]) + 1
         units.append((k, info, (stamp_ns >= lo) & (stamp_ns < hi),
-                      stamp_ns >= first_ns + int(job.warmup_s * 1e9)))
+                      stamp_ns >= first_ns + int(warmup_s * 1e9)))
+    main_case = bag_case if job.main_case == AUTO_CASE else job.main_case
     for label, name, case, calibration in job.runs:
+        case = bag_case if case == AUTO_CASE else case
         try:
-            est, config = _estimator(name, case, calibration)
+            est, config = _estimator(name, case, calibration, job.model)
         except ReplayError as err:     # the same for every bag: reported once
             out.warnings.append(f'{label} (case {case}) not scored: {err}')
             continue
@@ -289,15 +336,16 @@ def score_bag(job: Job) -> BagResult:
             row = _score(truth_theta[inside], truth_grf[inside], est_theta[inside],
                          est_grf[inside], std_theta[inside], std_grf[inside], scored,
                          dropout_all[inside])
-            row.update(bag=Path(job.path).name, trial=k, task=info['task'],
+            row.update(bag=Path(job.path).name, trial=k, dataset=info['dataset'],
+                       task=info['task'],
                        speed_kmh=info['speed_kmh'], subject=info['subject'], estimator=label,
-                       case=case, n_imu=int(inside.sum()),
+                       case=case, main=case == main_case, n_imu=int(inside.sum()),
                        n_estimates=int(np.isfinite(est_theta[inside]).sum()))
             out.scores.append(row)
-            if info['task'] == 'walk' and case == job.main_case:
+            if info['task'] == 'walk' and case == main_case:
                 _add_phase(out.phase, label, truth_theta[inside], truth_grf[inside],
                            est_theta[inside], est_grf[inside], scored, dropout_all[inside])
-        if job.trace and case == job.main_case:
+        if job.trace and case == main_case:
             out.trace = _add_trace(out.trace, label, units, stamp_ns, truth_theta, truth_grf,
                                    est_theta, est_grf, std_theta, std_grf, dropout_all)
     out.seconds = time.perf_counter() - start
@@ -384,7 +432,8 @@ def calibration_bags(directory) -> dict:
 
 
 def plan_jobs(bags: list, estimators, cases, calibrations: dict,
-              warmup_s: float = WARMUP_S) -> list:
+              warmup_s: Optional[float] = None, grf_dropout: Optional[tuple] = None,
+              model: Optional[str] = None) -> list:
     """One job per bag. The first of ``cases`` is the main one; the others run on bags with
     walking only; the calibrated hybrid (main case) where the subject has a calibration walk."""
     jobs, trace_job, best = [], None, math.inf
@@ -396,7 +445,8 @@ def plan_jobs(bags: list, estimators, cases, calibrations: dict,
         subject = infos[0]['subject']
         if 'hybrid' in estimators and subject in calibrations:
             runs.append((CALIBRATED, 'hybrid', cases[0], str(calibrations[subject])))
-        job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s)
+        job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
+                  grf_dropout=grf_dropout, model=model)
         jobs.append(job)
         for i in infos:
             distance = abs(i['speed_kmh'] - 3.0) if i['task'] == 'walk' else math.inf
@@ -474,8 +524,11 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
         images.append(('Error over the gait cycle',
                        plot_gait_cycle(phase, img_dir / 'results_gait_cycle.png', main_case)))
     paths['png'] = [p for _, p in images]
+    datasets = sorted({s.get('dataset', 'simulated') for s in scores})
+    title = ('the estimators on held-out simulated subjects' if test_set and datasets == ['simulated']
+             else f'the estimators on {", ".join(datasets)} bags')
     lines = [
-        '# Results: the estimators on held-out simulated subjects', '',
+        f'# Results: {title}', '',
         'Regenerate everything on this page (tables, CSV, plots) with:', '',
         '```', command, '```', '',
         f'{len(bags)} bags, {len({(s["bag"], s["trial"]) for s in scores})} trials, '
@@ -485,7 +538,8 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
         'Normalized RMSE = RMSE / (max - min of the true signal in that trial), in %, the paper\'s '
         '"RMSE (%)"; offset-free = after removing the trial\'s mean error (a new user\'s constant '
         'ankle offset is not observable from these sensors); R² = 1 - SS_res / SS_tot. '
-        f'The first {WARMUP_S:g} s of every bag are not scored (filters start from their prior). '
+        f'The first {WARMUP_S:g} s of every bag are not scored (filters start from their prior; '
+        f'{SHORT_WARMUP_S:g} s of bags shorter than {SHORT_BAG_S:g} s). '
         'Cells: mean ± standard deviation over trials. "In dropout" = IMU samples without a '
         '/grf message. The paper\'s numbers (its Tables II and III) come from its own '
         'recordings and protocol; they are shown for orientation, not as a like-for-like '
@@ -504,6 +558,16 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
 
 
 # --- command line -------------------------------------------------------------------------------
+def _fractions(text: str) -> tuple:
+    try:
+        a, b = (float(x) for x in text.split(':'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not A:B (two numbers)') from None
+    if not 0.0 <= a < b <= 1.0:
+        raise argparse.ArgumentTypeError(f'{text!r}: need 0 <= A < B <= 1')
+    return a, b
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog=PROG, description=(
         'Score the estimators on bags with ground truth: the paper\'s tables (Markdown, CSV) '
@@ -515,9 +579,19 @@ def parse_args(argv):
                         '(replacing an earlier test set there) and evaluate it')
     p.add_argument('--estimators', nargs='+', default=list(ESTIMATORS), choices=ESTIMATORS,
                    metavar='NAME', help=f'estimators to score (default: all: {" ".join(ESTIMATORS)})')
-    p.add_argument('--cases', nargs='+', default=['IV', 'I', 'II', 'III'], choices=INPUT_CASES,
-                   metavar='C', help='input cases; the first is the one of the main tables, the '
-                                     'others run on walking bags (default: IV I II III)')
+    p.add_argument('--cases', nargs='+', default=['IV', 'I', 'II', 'III'],
+                   choices=list(INPUT_CASES) + [AUTO_CASE], metavar='C',
+                   help='input cases; the first is the one of the main tables, the others run on '
+                        'walking bags (default: IV I II III); "auto": per bag the richest case '
+                        'its sensor topics allow (IV, I, III, II)')
+    p.add_argument('--model', metavar='PATH',
+                   help='LSTM model (.safetensors with its .json sidecar, e.g. from ankle_train) '
+                        'of the lstm and hybrid estimators, instead of the shipped default; its '
+                        'input case must be the case evaluated')
+    p.add_argument('--grf-dropout', metavar='A:B', type=_fractions,
+                   help='remove the /grf messages between fractions A and B of every bag\'s '
+                        'duration before replaying it (e.g. 0.5:1: the second half), so that F_z '
+                        'inside a force-sensor dropout is scored on recordings without one')
     p.add_argument('--calibration-dir', metavar='DIR',
                    help='calibration walks, matched to bags by subject (default: a "calibration" '
                         'folder inside a given folder); adds the calibrated hybrid')
@@ -526,15 +600,16 @@ def parse_args(argv):
                         '(default: ankle_eval_results)')
     p.add_argument('--jobs', type=int, default=os.cpu_count() or 1, metavar='N',
                    help='bags evaluated in parallel (default: the number of cores)')
-    p.add_argument('--warmup', type=float, default=WARMUP_S, metavar='S',
-                   help=f'seconds at the start of each bag not scored (default {WARMUP_S:g})')
+    p.add_argument('--warmup', type=float, metavar='S',
+                   help=f'seconds at the start of each bag not scored (default {WARMUP_S:g}, '
+                        f'{SHORT_WARMUP_S:g} for bags shorter than {SHORT_BAG_S:g} s)')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     args = p.parse_args(argv)
     if not args.bags and not args.generate_test_set:
         p.error('give bags or folders, or --generate-test-set DIR')
     if args.jobs < 1:
         p.error('--jobs must be >= 1')
-    if not (args.warmup >= 0):
+    if args.warmup is not None and not (args.warmup >= 0):
         p.error('--warmup must be >= 0')
     return args
 
@@ -561,7 +636,15 @@ def evaluate(args, command: str, spec=None) -> dict:
         raise EvalError(f'{cal_dir}: calibration folder does not exist')
     calibrations = calibration_bags(cal_dir)
     cases = list(dict.fromkeys(args.cases))
-    jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup)
+    if args.model and AUTO_CASE in cases:   # a model fixes the case of lstm and hybrid
+        from ankle_estimator.core.lstm.io import ModelError, load_model
+        try:
+            model_case = load_model(args.model).case
+        except (ModelError, OSError) as err:
+            raise EvalError(f'--model: {one_line(err)}') from None
+        cases = list(dict.fromkeys(model_case if k == AUTO_CASE else k for k in cases))
+    jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup, args.grf_dropout,
+                     args.model)
     results = run_jobs(jobs, args.jobs, progress=not args.no_progress)
     for message in dict.fromkeys(w for r in results for w in r.warnings):
         print(f'{PROG}: warning: {one_line(message)}', file=sys.stderr)

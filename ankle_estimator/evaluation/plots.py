@@ -67,9 +67,9 @@ def plot_traces(trace: dict, path: Path, case: str) -> Path:
 
 def plot_speed_bars(scores: list, path: Path, case: str) -> Path:
     plt = _pyplot()
-    walks = [s for s in scores if s['task'] == 'walk' and s['case'] == case]
+    walks = [s for s in scores if s['task'] == 'walk' and s.get('main', s['case'] == case)]
     labels = [x for x in LABEL_ORDER if any(s['estimator'] == x for s in walks)]
-    speeds = sorted({s['speed_kmh'] for s in walks})
+    speeds = sorted({s['speed_kmh'] for s in walks if np.isfinite(s['speed_kmh'])})
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     width = 0.8 / max(len(labels), 1)
     x = np.arange(len(speeds))

@@ -109,8 +109,13 @@ def relative_improvement(base: Cell, better: Cell) -> str:
 LABEL_ORDER = ('kf', 'ekf', 'ukf', 'lstm', 'hybrid', 'hybrid+cal')
 LABELS = {'kf': 'KF', 'ekf': 'EKF', 'ukf': 'UKF', 'lstm': 'LSTM', 'hybrid': 'LSTM+UKF',
           'hybrid+cal': 'LSTM+UKF calibrated'}
-TASKS = ('walk', 'sit_to_stand', 'run')
-TASK_LABELS = {'walk': 'Walking', 'sit_to_stand': 'Sitting', 'run': 'Running'}
+PAPER_TASKS = ('walk', 'sit_to_stand', 'run')     # the columns of the paper's tables
+TASKS = PAPER_TASKS + ('unknown',)
+TASK_LABELS = {'walk': 'Walking', 'sit_to_stand': 'Sitting', 'run': 'Running',
+               'unknown': 'Unknown task'}
+#: The real-data table: the metrics that matter, per dataset and task.
+DATASET_METRICS = ('ankle_nrmse_offset_free', 'ankle_nrmse', 'grf_nrmse_sensor',
+                   'grf_nrmse_dropout')
 
 #: The paper's Table II (GRF) and Table III (ankle angle): RMSE (%) for walking, sitting, running.
 PAPER = {
@@ -148,11 +153,27 @@ def _speed(v: float) -> str:
     return f'{v:g} km/h'
 
 
+def task_label(task: str) -> str:
+    return TASK_LABELS.get(task, task)
+
+
+def subject_label(score: dict) -> str:
+    """'subject 3' (simulated), 'schreiber2019 2014001' (a dataset's own subject id)."""
+    dataset = score.get('dataset', 'simulated')
+    if dataset in ('simulated', 'unknown'):
+        return f'subject {score["subject"]}'
+    return f'{dataset} {score["subject"]}'
+
+
+def dataset_label(score: dict) -> str:
+    return f'{score.get("dataset", "simulated")}, {task_label(score["task"]).lower()}'
+
+
 def build_tables(scores: list, main_case: str = 'IV') -> list:
     """(section, Table) pairs: paper tables II/III beside ours, per task, speed, input case,
     subject, in dropout windows, interval coverage, and the hybrid's relative improvement.
     All but the input-case tables use the scores of ``main_case``."""
-    main = [s for s in scores if s['case'] == main_case]
+    main = [s for s in scores if s.get('main', s['case'] == main_case)]
     if not main:
         return []
     labels = _present((s['estimator'] for s in scores), LABEL_ORDER)
@@ -168,10 +189,10 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     for metric, number in (('grf_nrmse', 'II'), ('ankle_nrmse', 'III')):
         t = Table(f'paper_table_{number}', f'Table {number}: {METRIC_TITLES[metric]} per task, '
                   f'paper vs this implementation (input case {main_case})', 'model',
-                  [f'{TASK_LABELS[k]} {w}' for k in TASKS for w in ('paper', 'ours')], rows)
+                  [f'{TASK_LABELS[k]} {w}' for k in PAPER_TASKS for w in ('paper', 'ours')], rows)
         cells = pivot(main, metric, label, lambda s: s['task'], labels, tasks)
         for x in labels:
-            for j, task in enumerate(TASKS):
+            for j, task in enumerate(PAPER_TASKS):
                 if x in PAPER[metric]:
                     t.cells[(LABELS[x], f'{TASK_LABELS[task]} paper')] = f'{PAPER[metric][x][j]:.1f}'
                 if (x, task) in cells:
@@ -182,10 +203,17 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
         digits = 3 if metric.endswith('r2') else 2
         t = Table(f'task_{metric}', f'{METRIC_TITLES[metric]} per task (case {main_case})',
                   'model', [TASK_LABELS[k] for k in tasks], rows, digits=digits)
-        cells = pivot(main, metric, label, lambda s: TASK_LABELS[s['task']], labels,
+        cells = pivot(main, metric, label, lambda s: task_label(s['task']), labels,
                       t.columns)
         t.cells = relabel(cells)
         out.append(('Per task', t))
+
+    datasets = sorted({dataset_label(s) for s in main if s.get('dataset', 'simulated') != 'simulated'})
+    for metric in DATASET_METRICS if datasets else ():
+        t = Table(f'dataset_{metric}', f'{METRIC_TITLES[metric]} per dataset (case '
+                  f'{main_case})', 'model', datasets, rows)
+        t.cells = relabel(pivot(main, metric, label, dataset_label, labels, datasets))
+        out.append(('Per dataset', t))
 
     for metric in ('grf_nrmse', 'ankle_nrmse', 'ankle_nrmse_offset_free', 'grf_r2', 'ankle_r2'):
         digits = 3 if metric.endswith('r2') else 2
@@ -204,12 +232,11 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
             t.cells = relabel(pivot(walk_all, metric, label, lambda s: s['case'], labels, cases))
             out.append(('Per input case', t))
 
-    subjects = sorted({s['subject'] for s in walks})
+    subjects = sorted({subject_label(s) for s in walks})
     for metric in ('grf_nrmse', 'ankle_nrmse_offset_free', 'ankle_nrmse'):
         t = Table(f'subject_{metric}', f'{METRIC_TITLES[metric]} per subject (walking, case '
-                  f'{main_case})', 'model', [f'subject {k}' for k in subjects], rows)
-        t.cells = relabel(pivot(walks, metric, label, lambda s: f'subject {s["subject"]}',
-                                labels, t.columns))
+                  f'{main_case})', 'model', subjects, rows)
+        t.cells = relabel(pivot(walks, metric, label, subject_label, labels, t.columns))
         out.append(('Per subject', t))
 
     gait = [s for s in main if s['task'] in ('walk', 'run')]
@@ -230,7 +257,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
               f'estimate, per task and over all (case {main_case}; ideal 0.95)', 'model',
               columns, rows, digits=3)
     for metric, name in signals:
-        cells = pivot(main, metric, label, lambda s: f'{name}, {TASK_LABELS[s["task"]]}', labels,
+        cells = pivot(main, metric, label, lambda s: f'{name}, {task_label(s["task"])}', labels,
                       t.columns)
         cells.update(pivot(main, metric, label, lambda s: f'{name}, all tasks', labels, t.columns))
         t.cells.update(relabel(cells))
@@ -247,7 +274,7 @@ def _improvement_tables(main: list, labels: list, speeds: list, tasks: list) -> 
     if not bases or not hybrids:
         return []
     group = lambda s: (_speed(s['speed_kmh']) if s['task'] == 'walk'   # noqa: E731
-                       else TASK_LABELS[s['task']])
+                       else task_label(s['task']))
     columns = [_speed(v) for v in speeds] + [TASK_LABELS[k] for k in tasks if k != 'walk']
     out = []
     for metric, signal in (('grf_nrmse', 'GRF'), ('ankle_nrmse', 'ankle angle'),

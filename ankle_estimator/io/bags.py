@@ -66,6 +66,43 @@ def topic_name(topic: str, namespace: str = '') -> str:
     return f'/{ns}{topic}' if ns else topic
 
 
+# --- finding ------------------------------------------------------------------------------------
+def is_bag(path: Path) -> bool:
+    """A rosbag2 folder (with metadata.yaml) or a bare .mcap / .db3 file."""
+    return (path.is_dir() and (path / 'metadata.yaml').is_file()) or \
+        (path.is_file() and path.suffix in ('.mcap', '.db3'))
+
+
+def find_bags(paths, skip_calibration: bool = True) -> list:
+    """Bags named or found (recursively, sorted) under ``paths``; folders named
+    ``calibration`` are skipped when ``skip_calibration``."""
+    out = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise BagError(f'{p}: no such file or directory')
+        if is_bag(p):
+            out.append(p)
+        elif p.is_dir():
+            found = _search(p, skip_calibration)
+            if not found:
+                raise BagError(f'{p}: no bag found in this folder')
+            out += found
+        else:
+            raise BagError(f'{p}: not a bag (a rosbag2 folder, .mcap or .db3 file) or a folder')
+    return out
+
+
+def _search(folder: Path, skip_calibration: bool) -> list:
+    out = []
+    for child in sorted(folder.iterdir()):
+        if is_bag(child):
+            out.append(child)
+        elif child.is_dir() and not child.name.endswith('.partial') and \
+                not (skip_calibration and child.name == 'calibration'):
+            out += _search(child, skip_calibration)
+    return out
+
+
 # --- writing ------------------------------------------------------------------------------------
 def _trial_info(trial, start_ns: int) -> dict:
     return {'task': trial.task, 'speed_kmh': float(trial.speed_kmh), 'subject_id': int(trial.subject_id),

@@ -124,13 +124,16 @@ def split_trials(trials, mode: str, held_out_subject: int = None, val_fraction: 
 
 
 class SequenceData:
-    """Normalized features X and targets Y of a set of trials, for training and evaluation."""
+    """Normalized features X and targets Y of a set of trials, for training and evaluation;
+    ``valid``: the samples with ground truth (a recorded trial's reference may cover only part
+    of it: the others have target 0 and no weight)."""
 
     def __init__(self, trials, feature_map: FeatureMap, output_norm: Normalization):
         self.trials = trials
         self.X = [feature_map.from_trial(t) for t in trials]
-        self.Y = [((targets(t) - output_norm.mean) / output_norm.std).astype(np.float32)
-                  for t in trials]
+        y = [(targets(t) - output_norm.mean) / output_norm.std for t in trials]
+        self.valid = [np.isfinite(v).all(axis=1) for v in y]
+        self.Y = [np.where(ok[:, None], v, 0.0).astype(np.float32) for v, ok in zip(y, self.valid)]
 
     def segments(self, length: int):
         """(trial index, start, stop) of consecutive segments of at most ``length`` samples."""
@@ -144,7 +147,7 @@ class SequenceData:
         Y = np.zeros((len(segs), T, len(OUTPUTS)), np.float32)
         W = np.zeros((len(segs), T), np.float32)
         for k, (i, a, b) in enumerate(segs):
-            X[k, :b - a], Y[k, :b - a], W[k, :b - a] = self.X[i][a:b], self.Y[i][a:b], 1.0
+            X[k, :b - a], Y[k, :b - a], W[k, :b - a] = self.X[i][a:b], self.Y[i][a:b], self.valid[i][a:b]
         return X, Y, W
 
 
@@ -154,7 +157,7 @@ def fit_normalization(trials, feature_map: FeatureMap):
     features = Normalization.fit(np.concatenate([r[0] for r in raw]),
                                  np.concatenate([r[1] for r in raw]))
     y = np.concatenate([targets(t) for t in trials])
-    outputs = Normalization.fit(y, np.zeros_like(y, dtype=bool))
+    outputs = Normalization.fit(np.nan_to_num(y), ~np.isfinite(y))
     return features, outputs
 
 

@@ -5,6 +5,13 @@ Examples::
     ankle_train --case IV --out ankle_estimator/models          # a shipped default model
     ankle_train --case all --quick --out /tmp/m                  # smoke test of the pipeline
     ankle_train --case IV --validation loso --folds 4 --out /tmp/loso
+    ankle_train --case III --bags bags/real --init ankle_estimator/models/lstm_caseIII \
+        --sim-mix 0.5 --validation loso --out /tmp/real        # recorded bags (ankle_import)
+
+With ``--bags`` the data are recorded bags with ground truth (:mod:`~ankle_estimator.training.
+bag_trials`), split by subject (never one subject in training and validation); ``--sim-mix F``
+adds simulated trials for a fraction F of the training duration; ``--init MODEL`` fine-tunes
+from a model (its normalizations kept, learning rate 3e-4).
 
 Training: Adam (lr 1e-3), truncated BPTT over 1 s chunks of 10 s segments (state carried across
 the chunks of a segment), gradient norm clipped to 1, early stopping with patience 10 on the
@@ -61,20 +68,23 @@ def _val_loss(module, data: ds.SequenceData, kl_lambda: float) -> dict:
 def train_model(train: ds.SequenceData, val: ds.SequenceData, feature_map: FeatureMap,
                 rate_hz: float, seed: int = 0, max_epochs: int = 200, minutes: float = 12.0,
                 kl_lambda: float = KL_LAMBDA, batch_size: int = BATCH, progress: bool = True,
-                log=print):
+                log=print, init=None):
     """Train an :class:`AnkleLSTM` on ``train``, early-stopped on ``val``.
 
     Whole epochs only: training ends after ``max_epochs``, after ``PATIENCE`` epochs without a
     better validation loss, or before an epoch that would end past ``minutes``. The learning
     rate is halved after ``LR_PATIENCE`` epochs without improvement. Returns ``(module at its
     best validation loss, info)`` with info ``history``, ``best_epoch``, ``epochs_run``,
-    ``stopped_by`` ('epochs', 'early_stopping' or 'time_limit').
+    ``stopped_by`` ('epochs', 'early_stopping' or 'time_limit'). ``init``: a torch module to
+    start from (fine-tuning, learning rate 3e-4) instead of random weights.
     """
     from tqdm import tqdm
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed + 1)
     module = AnkleLSTM(feature_map.n_features)
-    opt = torch.optim.Adam(module.parameters(), lr=1e-3)
+    if init is not None:
+        module.load_state_dict(init.state_dict())
+    opt = torch.optim.Adam(module.parameters(), lr=1e-3 if init is None else 3e-4)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=LR_PATIENCE,
                                                        min_lr=1e-5)
     seg_len, chunk = int(SEGMENT_S * rate_hz), int(CHUNK_S * rate_hz)
@@ -141,15 +151,16 @@ def variance_scale(module, val: ds.SequenceData) -> dict:
     """Per-output mean(err^2 / var) on validation data: makes the predicted variances calibrated."""
     num = np.zeros(len(OUTPUTS))
     n = 0
-    for (mean, logvar), y in zip(_forward_full(module, val), val.Y):
-        num += np.sum((mean - y) ** 2 * np.exp(-logvar), axis=0)
-        n += len(y)
+    for (mean, logvar), y, ok in zip(_forward_full(module, val), val.Y, val.valid):
+        num += np.sum(((mean - y) ** 2 * np.exp(-logvar))[ok], axis=0)
+        n += int(ok.sum())
     return {name: float(max(s / max(n, 1), 1e-3)) for name, s in zip(OUTPUTS, num)}
 
 
 def nrmse(err, truth) -> float:
-    """RMSE / range of the true signal [fraction]."""
-    span = float(np.ptp(truth))
+    """RMSE over the finite errors / range of the (finite) true signal [fraction]."""
+    err, truth = err[np.isfinite(err)], truth[np.isfinite(truth)]
+    span = float(np.ptp(truth)) if len(truth) else 0.0
     return float(np.sqrt(np.mean(err ** 2)) / span) if span > 0 and len(err) else float('nan')
 
 
@@ -164,14 +175,19 @@ def trial_metrics(trial, mean_n, logvar_n, output_norm, var_scale) -> dict:
     dropout = ~np.asarray(trial.grf_published, bool)
     return {
         'theta': nrmse(theta_err, trial.theta),
-        'theta_offset_free': nrmse(theta_err - theta_err.mean(), trial.theta),
+        'theta_offset_free': nrmse(theta_err - np.nanmean(theta_err), trial.theta),
         'grf_z': nrmse(fz_err, trial.grf_z_true),
         'grf_z_sensor_ok': nrmse(fz_err[~dropout], trial.grf_z_true),
         'grf_z_dropout': (nrmse(fz_err[dropout], trial.grf_z_true) if dropout.any()
                           else float('nan')),
-        'theta_cover95': float(np.mean(np.abs(theta_err) <= 1.96 * sd[:, 0])),
-        'grf_z_cover95': float(np.mean(np.abs(fz_err) <= 1.96 * sd[:, 2] * weight)),
+        'theta_cover95': _cover(theta_err, 1.96 * sd[:, 0]),
+        'grf_z_cover95': _cover(fz_err, 1.96 * sd[:, 2] * weight),
     }
+
+
+def _cover(err, half_width) -> float:
+    ok = np.isfinite(err)
+    return float(np.mean(np.abs(err[ok]) <= half_width[ok])) if ok.any() else float('nan')
 
 
 def evaluate(module, data: ds.SequenceData, output_norm, var_scale: dict) -> dict:
@@ -211,14 +227,20 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
     Variance calibration: ``seen_subject`` on the validation trials, ``new_subject`` on
     ``calibration_trials`` of subjects outside the training set (= seen_subject if none)."""
     rate_hz = float(trials[0].rate_hz)
-    fmap = FeatureMap(case)
-    feat_norm, out_norm = ds.fit_normalization([trials[i] for i in train_idx], fmap)
-    fmap.normalization = feat_norm
+    init = getattr(args, 'init_model', None)
+    if init is not None:      # fine-tuning: the model's normalizations, so its weights fit
+        fmap, out_norm = init.feature_map, init.output_normalization
+        feat_norm = fmap.normalization
+    else:
+        fmap = FeatureMap(case)
+        feat_norm, out_norm = ds.fit_normalization([trials[i] for i in train_idx], fmap)
+        fmap.normalization = feat_norm
     train = ds.SequenceData([trials[i] for i in train_idx], fmap, out_norm)
     val = ds.SequenceData([trials[i] for i in val_idx], fmap, out_norm)
     t0 = time.monotonic()
     module, info = train_model(train, val, fmap, rate_hz, seed=args.seed, max_epochs=args.epochs,
-                               minutes=args.minutes, progress=not args.no_progress, log=log)
+                               minutes=args.minutes, progress=not args.no_progress, log=log,
+                               init=None if init is None else init.module)
     wall = time.monotonic() - t0
     seen = variance_scale(module, val)
     new = variance_scale(module, ds.SequenceData(list(calibration_trials), fmap, out_norm)) \
@@ -244,6 +266,8 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
         'training': {'data': ds.summary(train_trials),
                      'validation_data': ds.summary([trials[i] for i in val_idx]),
                      'seed': args.seed, 'quick': args.quick, 'git_commit': git_commit(),
+                     'init_model': None if init is None else str(init.path),
+                     'recorded_bags': getattr(args, 'bag_provenance', None),
                      'torch_version': torch.__version__, 'threads': torch.get_num_threads(),
                      'optimizer': 'Adam lr 1e-3', 'batch_segments': BATCH,
                      'segment_s': SEGMENT_S, 'tbptt_chunk_s': CHUNK_S, 'patience': PATIENCE,
@@ -323,22 +347,113 @@ def run_loso(trials, case, args, log, calibration_trials=()):
                          'epochs_run': meta['training']['epochs_run'],
                          'wall_time_s': meta['training']['wall_time_s']}
         log(f'case {case} LOSO held-out subject {s}: {_fmt(metrics["all"])}')
-    keys = folds[subjects[0]]['metrics']['all']
-    mean = {k: float(np.nanmean([np.nan if f['metrics']['all'][k] is None
-                                 else f['metrics']['all'][k] for f in folds.values()]))
-            for k in keys}
+    _write_loso(folds, case, args, log)
+
+
+# --- recorded bags ------------------------------------------------------------------------------
+SIM_SUBJECT_OFFSET = 1000     # simulated subjects' ids when mixed with recorded ones
+
+
+def load_bags(args, log):
+    """The recorded training bags (:class:`~ankle_estimator.training.bag_trials.BagTrials`)."""
+    from ankle_estimator.training.bag_trials import trials_from_bags
+    data = trials_from_bags(args.bags, args.rate, args.mass)
+    s = data.summary()
+    log(f'{s["bags"]} recorded bags, {len(s["subjects"])} subjects ({", ".join(s["datasets"])}), '
+        f'{s["duration_s"]:.0f} s')
+    args.bag_provenance = dict(s, paths=[str(p) for p in args.bags], sim_mix=args.sim_mix)
+    return data
+
+
+def simulated_mix(real_duration_s: float, args, log) -> list:
+    """Simulated training trials (default trial list, random order) for a fraction
+    ``args.sim_mix`` of the combined training duration; subject ids offset by 1000."""
+    if not args.sim_mix:
+        return []
+    need = args.sim_mix / (1.0 - args.sim_mix) * real_duration_s
+    specs = ds.default_specs(n_subjects=args.subjects, seed=args.seed)
+    order = np.random.default_rng(args.seed).permutation(len(specs))
+    picked, total = [], 0.0
+    for k in order:
+        if total >= need:
+            break
+        picked.append(specs[k])
+        total += specs[k].duration_s
+    trials = ds.simulate(picked, rate_hz=args.rate, n_subjects=args.subjects)
+    for trial in trials:
+        trial.subject_id += SIM_SUBJECT_OFFSET
+    log(f'mixed in {len(trials)} simulated trials ({total:.0f} s)')
+    return trials
+
+
+def _fold_name(subject: str) -> str:
+    return ''.join(ch if ch.isalnum() else '_' for ch in subject)
+
+
+def run_bags(data, sim, case, args, log):
+    """Train on recorded bags (+ simulated trials): subject mode writes one model validated on
+    held-out subjects; loso writes one model per held-out subject and the per-subject scores."""
+    trials = data.trials + sim
+    names = sorted(set(data.subjects))
+    if len(names) < 2:
+        raise ValueError('training on bags needs at least 2 subjects (validation is by subject)')
+    by_subject = {s: [i for i, x in enumerate(data.subjects) if x == s] for s in names}
+    sim_idx = list(range(len(data.trials), len(trials)))
+    rng = np.random.default_rng(args.seed)
+    if args.validation == 'subject':
+        k = max(1, int(round(0.2 * len(names))))
+        val_names = sorted(rng.choice(names, size=k, replace=False).tolist())
+        val_idx = [i for s in val_names for i in by_subject[s]]
+        train_idx = [i for s in names if s not in val_names for i in by_subject[s]] + sim_idx
+        module, meta, _ = fit_case(trials, train_idx, val_idx, case, args, log,
+                                   [trials[i] for i in val_idx])
+        metrics = evaluate_model(module, meta, [trials[i] for i in val_idx], 'new_subject')
+        meta['validation'] = {'mode': f'by subject: held out {val_names}', 'metrics': metrics}
+        log(f'case {case} validation (held-out subjects {", ".join(val_names)}): '
+            f'{_fmt(metrics["all"])}')
+        path = save_model(Path(args.out) / f'lstm_case{case}', module, meta)
+        log(f'wrote {path} and {path.with_suffix(".json")}')
+        return
+    folds = {}
+    for j, held in enumerate(names[:args.folds or None]):
+        val_name = names[(j + 1) % len(names)]
+        train_idx = [i for s in names if s not in (held, val_name) for i in by_subject[s]] + sim_idx
+        val_idx = by_subject[val_name]
+        module, meta, _ = fit_case(trials, train_idx, val_idx, case, args, log,
+                                   [trials[i] for i in val_idx])
+        metrics = evaluate_model(module, meta, [trials[i] for i in by_subject[held]], 'new_subject')
+        meta['validation'] = {'mode': f'leave one subject out: {held} held out, early '
+                                      f'stopping on {val_name}', 'metrics': metrics}
+        path = save_model(Path(args.out) / 'loso' / f'lstm_case{case}_without_{_fold_name(held)}',
+                          module, meta)
+        folds[held] = {'metrics': metrics, 'model': str(path),
+                       'best_epoch': meta['training']['best_epoch'],
+                       'epochs_run': meta['training']['epochs_run']}
+        log(f'case {case} LOSO held-out subject {held}: {_fmt(metrics["all"])}')
+    _write_loso(folds, case, args, log)
+
+
+def _write_loso(folds: dict, case: str, args, log) -> None:
+    first = next(iter(folds.values()))
+    mean = {}
+    for k in first['metrics']['all']:
+        values = [f['metrics']['all'][k] for f in folds.values()]
+        values = [v for v in values if v is not None and np.isfinite(v)]
+        mean[k] = float(np.mean(values)) if values else None
     log(f'case {case} LOSO mean over {len(folds)} folds: {_fmt(mean)}')
     out = Path(args.out) / f'lstm_case{case}_loso.json'
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({'case': case, 'seed': args.seed, 'minutes_per_fold': args.minutes,
                                'epochs': args.epochs, 'quick': args.quick, 'mean': mean,
+                               'bags': getattr(args, 'bag_provenance', None),
                                'folds': folds}, indent=1) + '\n')
     log(f'wrote {out}')
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog='ankle_train', description=__doc__.split('\n')[0])
-    p.add_argument('--case', default='IV', choices=list(CASES) + ['all'], help='input case')
+    p.add_argument('--case', choices=list(CASES) + ['all'],
+                   help="input case (default IV, or --init's)")
     p.add_argument('--out', default='.', help='output directory (default: current directory)')
     p.add_argument('--epochs', type=int, default=200, help='maximum epochs (default 200)')
     p.add_argument('--minutes', type=float, default=12.0,
@@ -362,8 +477,33 @@ def parse_args(argv=None):
                    help='training sample rate = LSTM step rate [Hz] (default 100)')
     p.add_argument('--threads', type=int, default=1,
                    help='torch threads (default 1: on a shared CPU more threads stall)')
+    p.add_argument('--bags', nargs='+', metavar='DIR',
+                   help='train on recorded bags with ground truth (files or folders, e.g. from '
+                        'ankle_import) instead of the simulator; split by subject')
+    p.add_argument('--init', metavar='MODEL',
+                   help='fine-tune from this model (its input case and normalizations)')
+    p.add_argument('--sim-mix', type=float, default=0.0, metavar='FRACTION',
+                   help='with --bags: this fraction of the training duration from simulated '
+                        'trials (default 0)')
+    p.add_argument('--mass', type=float, metavar='KG',
+                   help='with --bags: body mass of bags that do not give one [kg]')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     args = p.parse_args(argv)
+    if not 0.0 <= args.sim_mix < 1.0:
+        p.error('--sim-mix must be in [0, 1)')
+    if args.sim_mix and not args.bags:
+        p.error('--sim-mix mixes simulated trials into --bags: give --bags')
+    args.init_model = None
+    if args.init:
+        from ankle_estimator.core.lstm.io import ModelError, load_model
+        try:
+            args.init_model = load_model(args.init)
+        except (ModelError, OSError) as err:
+            p.error(f'--init: {err}')
+        if args.case not in (None, args.init_model.case):
+            p.error(f'--init: the model is for input case {args.init_model.case}, not {args.case}')
+        args.case = args.init_model.case
+    args.case = args.case or 'IV'
     if args.quick:
         args.minutes = min(args.minutes, 1.0)
         args.test_subjects = min(args.test_subjects, 1)
@@ -374,6 +514,17 @@ def parse_args(argv=None):
     if min(args.folds, args.test_subjects, args.calibration_subjects) < 0:
         p.error('--folds, --test-subjects and --calibration-subjects must be >= 0')
     return args
+
+
+def _print_usage(args) -> None:
+    """How to use what was written."""
+    if args.validation != 'subject':
+        return
+    case = args.case if args.case != 'all' else 'IV'
+    model = Path(args.out) / f'lstm_case{case}.safetensors'
+    print(f'ankle_train: use the model with: ankle_replay IN OUT --input-case {case} --model '
+          f'{model}; ankle_eval BAGS --cases {case} --model {model}; hybrid_node --ros-args '
+          f'-p input_case:={case} -p model_path:={model}')
 
 
 def main(argv=None) -> int:
@@ -392,6 +543,13 @@ def main(argv=None) -> int:
             raise OSError(f'cannot create output directory {out}: {e.strerror}') from None
         if not os.access(out, os.W_OK):
             raise OSError(f'output directory {out} is not writable')
+        if args.bags:
+            data = load_bags(args, log)
+            sim = simulated_mix(sum(t.n / t.rate_hz for t in data.trials), args, log)
+            for case in (CASES if args.case == 'all' else (args.case,)):
+                run_bags(data, sim, case, args, log)
+            _print_usage(args)
+            return 0
         trials = simulate_default(args, log)
         calibration = new_subject_trials(args.calibration_subjects, 2, args.rate)
         test = new_subject_trials(args.test_subjects, 1, args.rate) \
@@ -403,6 +561,7 @@ def main(argv=None) -> int:
             else:
                 run_subject(trials, case, args, log, calibration, test)
             log(f'case {case}: done in {time.monotonic() - t0:.0f} s')
+        _print_usage(args)
     except (OSError, ValueError) as e:
         print(f'ankle_train: error: {e}', file=sys.stderr)
         return 1
