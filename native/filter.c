@@ -251,7 +251,9 @@ static int valid(Filter *f, int sensor, Opt in, double *value)
         bump(f, sensor, K_REJECTED);
         return 0;
     }
-    st->repeats = (st->has_last && in.v == st->last) ? st->repeats + 1 : 1;
+    /* exact zeros of the load channels are an unloaded sensor, never stuck (ZERO_WHEN_UNLOADED) */
+    int unloaded = in.v == 0.0 && (sensor == S_GRF || sensor == S_TORQUE || sensor == S_ACC);
+    st->repeats = (st->has_last && in.v == st->last && !unloaded) ? st->repeats + 1 : 1;
     st->last = in.v;
     st->has_last = 1;
     if (st->repeats >= f->p.stuck_repeats) {

@@ -490,3 +490,26 @@ def test_per_step_variance_override_and_core_step():
     core = make_estimator('ukf').core
     ok, nis, joint = core.step(0.005, {'grf': 500.0, 'theta': 0.1}, {'grf': 10.0, 'theta': 1e-4})
     assert ok.all() and core.x[GRF_Z] == pytest.approx(500.0, abs=1.0) and core.x[THETA] == pytest.approx(0.1, abs=1e-3)
+
+
+@pytest.mark.parametrize('backend', ['python', 'native'])
+def test_an_unloaded_force_sensor_reading_exact_zeros_is_not_stuck(backend):
+    """A load cell that clamps to 0.0 through a 0.4 s swing (as imported force plates and many
+    prosthesis drivers do) is fused, not rejected as stuck; a frozen non-zero value still is."""
+    from ankle_estimator.core.factory import make_estimator as make
+    est = make('ukf', body_mass_kg=70.0, backend=backend)
+    rng = np.random.default_rng(3)
+    end_of_swing = []
+    for k in range(400):
+        swing = (k // 80) % 2 == 1
+        out = est.step(Measurement(stamp=0.005 * k, gyro_y=float(rng.normal(0, 0.02)),
+                                   acc_z=float(9.8 + rng.normal(0, 0.05)),
+                                   grf_z=0.0 if swing else float(600 + rng.normal(0, 3.5)),
+                                   grf_torque_y=0.0 if swing else float(30 + rng.normal(0, 0.5))))
+        if k % 80 == 79 and swing:
+            end_of_swing.append(out.grf_z)
+    assert est.health['stuck'] == {}
+    assert len(end_of_swing) == 2 and max(abs(f) for f in end_of_swing) < 5.0
+    for k in range(30):
+        est.step(Measurement(stamp=2.0 + 0.005 * k, gyro_y=0.0, acc_z=9.8, grf_z=812.0))
+    assert est.health['stuck']['grf'] == 30 - est.cfg.stuck_repeats + 1

@@ -14,7 +14,10 @@ positive definite covariance). Defined behaviour for bad input, all counted in :
   filter's clock stays at the latest stamp;
 * dt == 0 (duplicated stamp): no prediction, the measurements are fused at the same time;
 * a value that is NaN/Inf or beyond the sensor's range: rejected (``rejected[sensor]``);
-* ``stuck_repeats`` bit-identical values in a row: rejected as stuck (``stuck[sensor]``);
+* ``stuck_repeats`` bit-identical values in a row: rejected as stuck (``stuck[sensor]``),
+  except exact zeros of the load channels (:data:`ZERO_WHEN_UNLOADED`: a force sensor
+  whose driver clamps or dead-bands reads 0.0 through every swing, an accelerometer
+  derived from force plates 0.0 through a running flight);
 * NIS above the chi^2(1) gate: left out (``gated[sensor]``), unless the sensor was gated
   ``gate_max_consecutive`` times in a row, when it is accepted again so that a filter that went
   wrong re-acquires (``gate_released[sensor]``);
@@ -39,10 +42,15 @@ from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, POPULATION_MASS_KG, FilterCo
                     MeasurementFunction, ProcessModel, ankle_torque, widen)
 from .ukf import NumericalFailure, QScale, make_ukf
 
+#: Sensors whose exact 0.0 is a normal reading when unloaded, never a stuck value.
+ZERO_WHEN_UNLOADED = frozenset({'grf', 'grf_torque', 'acc'})
+
+
 def chi2_quantile_1dof(p: float) -> float:
     """The p-quantile of chi^2 with 1 degree of freedom: (Phi^-1((1 + p) / 2))^2 (equal to
     scipy.stats.chi2.ppf(p, 1) to ~1e-14 relative, without importing scipy.stats)."""
     return NormalDist().inv_cdf(0.5 * (1.0 + p)) ** 2
+
 
 
 class FilterEstimator:
@@ -173,7 +181,8 @@ class FilterEstimator:
             self._bump('rejected', sensor)
             return None
         last, repeats = self._run.get(sensor, (None, 0))
-        repeats = repeats + 1 if value == last else 1
+        unloaded = value == 0.0 and sensor in ZERO_WHEN_UNLOADED
+        repeats = repeats + 1 if value == last and not unloaded else 1
         self._run[sensor] = (value, repeats)
         if repeats >= self.cfg.stuck_repeats:
             self._bump('stuck', sensor)
