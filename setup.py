@@ -35,6 +35,7 @@ setup(
             'ankle_replay = ankle_estimator.replay.cli:main',
             'ankle_eval = ankle_estimator.evaluation.evaluate:main',
             'ankle_demo = ankle_estimator.evaluation.demo:main',
+            'ankle_import = ankle_estimator.labdata.cli:main',
         ],
     },
 )

@@ -6,7 +6,8 @@ No rclpy: messages are built with rosbags' ROS 2 Jazzy typestore and packed many
 
 Message content per simulated sample ``k`` of a :class:`~ankle_sim.trial.Trial` (header stamp
 ``start_ns + round(trial.stamp[k] * 1e9)``, logged at ``trial.t[k]``; a sensor topic only where
-its ``*_published`` mask is True; truth topics at every sample):
+its ``*_published`` mask is True; truth topics at every sample, or where ``truth_published`` /
+``grf_truth_published`` is True when the trial has those masks):
 
 * ``/imu`` Imu, frame ``imu``: ``angular_velocity = (0, gyro_y, 0)``, ``linear_acceleration =
   (0, 0, acc_z)``, covariances ``diag(sigma^2)`` from ``trial.noise_std['gyro'|'acc']`` (0 when
@@ -111,7 +112,9 @@ def trial_rows(trial, start_ns: int, truth: bool = True) -> list:
     """Serialized contract messages of every sample of ``trial`` as :class:`TopicRows`.
 
     Sensor topics hold only the samples whose ``*_published`` mask is True; truth topics (if
-    ``truth``) hold every sample. ``start_ns`` is the time of ``trial.t == 0`` [ns]: header stamps
+    ``truth``) hold every sample, or those of the trial's ``truth_published`` (/ankle/ground_truth)
+    and ``grf_truth_published`` (/grf/ground_truth) masks where it has them (not None).
+    ``start_ns`` is the time of ``trial.t == 0`` [ns]: header stamps
     are ``start_ns + trial.stamp`` (jitter included), log times ``start_ns + trial.t``.
     """
     stamp = to_ns(trial.stamp, start_ns)
@@ -136,6 +139,9 @@ def trial_rows(trial, start_ns: int, truth: bool = True) -> list:
                                 'wrench.torque.y': trial.grf_torque_true}
         if getattr(trial, 'grf_x_true', None) is not None:
             columns[c.GRF_TRUTH]['wrench.force.x'] = trial.grf_x_true
+        for topic, name in ((c.ANKLE_TRUTH, 'truth_published'), (c.GRF_TRUTH, 'grf_truth_published')):
+            if getattr(trial, name, None) is not None:
+                masks[topic] = getattr(trial, name)
     out = []
     for topic, cols in columns.items():
         keep = np.asarray(masks[topic], bool) if topic in masks else np.ones(trial.n, bool)
