@@ -390,9 +390,11 @@ def _fold_name(subject: str) -> str:
     return ''.join(ch if ch.isalnum() else '_' for ch in subject)
 
 
-def run_bags(data, sim, case, args, log):
+def run_bags(data, sim, case, args, log, held_out=None) -> dict:
     """Train on recorded bags (+ simulated trials): subject mode writes one model validated on
-    held-out subjects; loso writes one model per held-out subject and the per-subject scores."""
+    held-out subjects; loso writes one model per held-out subject (``held_out``: those subjects
+    only; default the first ``--folds``, or all) and the per-subject scores, returned as
+    subject -> fold."""
     trials = data.trials + sim
     names = sorted(set(data.subjects))
     if len(names) < 2:
@@ -413,10 +415,10 @@ def run_bags(data, sim, case, args, log):
             f'{_fmt(metrics["all"])}')
         path = save_model(Path(args.out) / f'lstm_case{case}', module, meta)
         log(f'wrote {path} and {path.with_suffix(".json")}')
-        return
+        return {}
     folds = {}
-    for j, held in enumerate(names[:args.folds or None]):
-        val_name = names[(j + 1) % len(names)]
+    for held in held_out if held_out is not None else names[:args.folds or None]:
+        val_name = names[(names.index(held) + 1) % len(names)]
         train_idx = [i for s in names if s not in (held, val_name) for i in by_subject[s]] + sim_idx
         val_idx = by_subject[val_name]
         module, meta, _ = fit_case(trials, train_idx, val_idx, case, args, log,
@@ -431,6 +433,7 @@ def run_bags(data, sim, case, args, log):
                        'epochs_run': meta['training']['epochs_run']}
         log(f'case {case} LOSO held-out subject {held}: {_fmt(metrics["all"])}')
     _write_loso(folds, case, args, log)
+    return folds
 
 
 def _write_loso(folds: dict, case: str, args, log) -> None:

@@ -1,0 +1,147 @@
+"""The estimators on the real development set (docs/real_data.md, "Results"), in one run:
+
+(a) the shipped simulator-trained models, untouched: ``ankle_eval`` on every imported bag;
+(b) the LSTM fine-tuned on the development set, leave one subject out: per held-out subject a
+    model fine-tuned from the shipped one on the other subjects' bags (plus simulated trials,
+    ``--sim-mix``), then ``ankle_eval`` of that subject's bags with it.
+
+Protocol (both): every bag replayed as ``ankle_replay`` does; the force sensor removed for the
+second half of each bag (``--grf-dropout 0.5:1``), so "F_z in dropout" is the second half and "F_z
+with the sensor" the first; the first 0.3 s (bags < 10 s) not scored; input case per dataset: the
+richest the bag's topics allow (Schreiber IV with EMG, Hamner and Kuopio III). Normalized RMSE in %
+of the trial's true range, mean over trials; walking (Schreiber, Kuopio) and running (Hamner)
+apart. Kuopio is one stride: a check of real IMU signals, not a benchmark.
+
+    .venv/bin/python bench/real_data.py [--real ../shared/real-gait] [--work out/real_data]
+        [--sim-mix 0.5] [--minutes 1] [--write-doc docs/real_data.md]
+"""
+import argparse
+import csv
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+METRICS = (('ankle_nrmse_offset_free', 'θ offset-free'), ('ankle_nrmse', 'θ raw'),
+           ('grf_nrmse_sensor', 'F_z, sensor on'), ('grf_nrmse_dropout', 'F_z in dropout'))
+ESTIMATORS = ('ukf', 'lstm', 'hybrid')
+LABELS = {'ukf': 'UKF', 'lstm': 'LSTM', 'hybrid': 'hybrid'}
+BEGIN, END = '<!-- real_data.py: begin -->', '<!-- real_data.py: end -->'
+
+
+def import_bags(real: Path, out: Path) -> Path:
+    from ankle_estimator.labdata.cli import main as ankle_import
+    if not out.exists():
+        if ankle_import([str(real), '--out', str(out)]) != 0:
+            sys.exit('bench/real_data.py: the import failed')
+    return out
+
+
+def evaluate(bags: list, out: Path, estimators, cases, model=None) -> list:
+    """Per-trial score rows of ``ankle_eval`` on ``bags``."""
+    from ankle_estimator.evaluation import evaluate as ev
+    argv = [str(b) for b in bags] + ['--estimators', *estimators, '--cases', *cases,
+                                     '--grf-dropout', '0.5:1', '--out', str(out), '--no-progress']
+    if model:
+        argv += ['--model', str(model)]
+    ev.evaluate(ev.parse_args(argv), 'ankle_eval ' + shlex.join(argv))
+    with open(out / 'results' / 'per_trial.csv') as f:
+        return list(csv.DictReader(f))
+
+
+def sidecar(bag: Path) -> dict:
+    return json.loads(bag.with_name(bag.name + '.json').read_text())
+
+
+def loso(bags_dir: Path, work: Path, sim_mix: float, minutes: float) -> list:
+    """(b): per subject, the LSTM fine-tuned without it; its bags evaluated with that model."""
+    from ankle_estimator.evaluation.evaluate import auto_case
+    from ankle_estimator.io.bags import find_bags, read_sensor_bag
+    from ankle_estimator.training import train
+    bags = find_bags([bags_dir])
+    subject_of = {b: f'{sidecar(b)["dataset"]}/{sidecar(b)["subject"]}' for b in bags}
+    case_of = {b: auto_case(read_sensor_bag(b, truth=False).topics) for b in bags}
+    rows = []
+    for case in sorted(set(case_of.values())):
+        held = sorted({subject_of[b] for b in bags if case_of[b] == case})
+        args = train.parse_args(['--bags', str(bags_dir), '--init',
+                                 str(ROOT / f'ankle_estimator/models/lstm_case{case}.safetensors'),
+                                 '--validation', 'loso', '--sim-mix', str(sim_mix), '--minutes',
+                                 str(minutes), '--out', str(work / 'models'), '--no-progress'])
+        data = train.load_bags(args, print)
+        sim = train.simulated_mix(sum(t.n / t.rate_hz for t in data.trials), args, print)
+        folds = train.run_bags(data, sim, case, args, print, held_out=held)
+        for subject, fold in folds.items():
+            mine = [b for b in bags if subject_of[b] == subject and case_of[b] == case]
+            name = subject.replace('/', '_')
+            rows += evaluate(mine, work / 'eval_loso' / name, ('lstm', 'hybrid'), [case],
+                             fold['model'])
+    return rows
+
+
+def table(rows: list, title: str) -> str:
+    """Markdown: (dataset, estimator) x metric, mean over trials (trial count in brackets)."""
+    groups = sorted({(r['dataset'], r['task']) for r in rows},
+                    key=lambda g: (g[1] != 'walk', g[0] == 'kuopio', g[0]))
+    head = ['data', 'estimator'] + [label for _, label in METRICS]
+    lines = [f'**{title}**', '', '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for d, task in groups:
+        for est in ESTIMATORS:
+            mine = [r for r in rows if r['estimator'] == est and r['dataset'] == d and r['task'] == task]
+            if not mine:
+                continue
+            cells = []
+            for metric, _ in METRICS:
+                v = [float(r[metric]) for r in mine if r[metric] not in ('', 'nan')]
+                cells.append(f'{np.mean(v):.2f}' if v else '–')
+            lines.append(f'| {d} ({task}, {len(mine)}) | {LABELS[est]} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def per_trial_check(rows: list) -> str:
+    """How often the hybrid's angle is at most the UKF's, per trial."""
+    by = {}
+    for r in rows:
+        by.setdefault((r['bag'], r['trial']), {})[r['estimator']] = float(r['ankle_nrmse_offset_free'])
+    pairs = [(v['hybrid'], v['ukf']) for v in by.values() if 'hybrid' in v and 'ukf' in v]
+    worse = sum(h > u for h, u in pairs)
+    return f'hybrid θ offset-free ≤ UKF on {len(pairs) - worse} of {len(pairs)} trials'
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--real', default=str(ROOT.parent / 'shared' / 'real-gait'))
+    p.add_argument('--work', default=str(ROOT / 'out' / 'real_data'))
+    p.add_argument('--sim-mix', type=float, default=0.5)
+    p.add_argument('--minutes', type=float, default=1.0, help='fine-tuning limit per fold [min]')
+    p.add_argument('--write-doc', metavar='MD', help='replace the results block of this file')
+    args = p.parse_args()
+    work = Path(args.work)
+    start = time.monotonic()
+    bags_dir = import_bags(Path(args.real), work / 'bags')
+    from ankle_estimator.io.bags import find_bags
+    shipped = evaluate(find_bags([bags_dir]), work / 'eval_shipped', ESTIMATORS, ['auto'])
+    ukf = [r for r in shipped if r['estimator'] == 'ukf']
+    tuned = ukf + loso(bags_dir, work, args.sim_mix, args.minutes)
+    text = '\n'.join([
+        f'Measured by `{"python bench/real_data.py " + shlex.join(sys.argv[1:])}` '
+        f'({time.monotonic() - start:.0f} s).', '',
+        table(shipped, '(a) shipped simulator-trained models, untouched'),
+        per_trial_check(shipped) + '.', '',
+        table(tuned, f'(b) LSTM fine-tuned on the development set, leave one subject out '
+                     f'(sim mix {args.sim_mix:g}; the UKF has nothing to train: as in (a))'),
+        per_trial_check(tuned) + '.', ''])
+    print(text)
+    if args.write_doc:
+        doc = Path(args.write_doc)
+        old = doc.read_text()
+        a, b = old.index(BEGIN) + len(BEGIN), old.index(END)
+        doc.write_text(old[:a] + '\n' + text + old[b:])
+
+
+if __name__ == '__main__':
+    main()
