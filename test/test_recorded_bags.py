@@ -158,3 +158,14 @@ def test_bad_training_options_are_one_line_errors(bags, tmp_path, capsys):
     assert 'the model is for input case III, not I' in capsys.readouterr().err
     assert train.main(['--bags', str(tmp_path / 'nothing'), '--out', str(tmp_path)]) == 1
     assert 'no such file or directory' in capsys.readouterr().err
+
+
+def test_known_mass_configures_the_bags_mass_on_the_estimators(bags, tmp_path):
+    """--known-mass: as a device configured with the user's mass (no online estimate)."""
+    jobs = ev.plan_jobs([bags / 'lab_2_0'], ['hybrid'], ['IV'], {}, known_mass=True)
+    assert jobs[0].known_mass
+    mass = ev.trial_infos(read_sensor_bag(bags / 'lab_2_0'))[0]['body_mass_kg']
+    est, config = ev._estimator('hybrid', 'IV', None, None, mass)
+    assert config.body_mass_kg == mass and est.body_mass_source == 'config'
+    _, default = ev._estimator('hybrid', 'IV', None)
+    assert default.body_mass_kg == 0.0              # 0 = estimated online

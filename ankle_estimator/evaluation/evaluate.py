@@ -191,6 +191,7 @@ class Job:
     warmup_s: Optional[float] = None   # None: WARMUP_S, SHORT_WARMUP_S for a short bag
     grf_dropout: Optional[tuple] = None  # (start, end) fractions of the bag without /grf
     model: Optional[str] = None  # LSTM model of lstm and hybrid (None: the shipped default)
+    known_mass: bool = False     # configure each bag's body mass (its metadata) on the estimators
 
 
 @dataclass
@@ -206,15 +207,17 @@ class BagResult:
 _ESTIMATORS = {}    # (name, case, calibration) -> estimator, per worker process
 
 
-def _estimator(name: str, case: str, calibration: Optional[str], model: Optional[str] = None):
+def _estimator(name: str, case: str, calibration: Optional[str], model: Optional[str] = None,
+               body_mass_kg: Optional[float] = None):
     """The node's estimator (cached per worker process), calibrated on the walk ``calibration``;
-    ``model``: the LSTM of lstm and hybrid (None: the shipped default of ``case``)."""
+    ``model``: the LSTM of lstm and hybrid (None: the shipped default of ``case``);
+    ``body_mass_kg``: the user's mass as configured on the node (None: estimated online)."""
     from ankle_estimator.replay.pipeline import (ReplayError, build_estimator, calibration_from_bag,
                                                  node_config)
     model = model if name in ('lstm', 'hybrid') else None
-    key = (name, case, calibration, model)
+    key = (name, case, calibration, model, body_mass_kg)
     if key not in _ESTIMATORS:
-        config = node_config(name, case, model)
+        config = node_config(name, case, model, body_mass_kg=body_mass_kg)
         try:
             cal = calibration_from_bag(calibration, config) if calibration else None
             _ESTIMATORS[key] = (build_estimator(config, cal), config)
@@ -314,7 +317,10 @@ def score_bag(job: Job) -> BagResult:
     for label, name, case, calibration in job.runs:
         case = bag_case if case == AUTO_CASE else case
         try:
-            est, config = _estimator(name, case, calibration, job.model)
+            mass = trials[0].get('body_mass_kg') if job.known_mass else None
+            if mass is not None and not math.isfinite(mass):
+                mass = None
+            est, config = _estimator(name, case, calibration, job.model, mass)
         except ReplayError as err:     # the same for every bag: reported once
             out.warnings.append(f'{label} (case {case}) not scored: {err}')
             continue
@@ -433,7 +439,7 @@ def calibration_bags(directory) -> dict:
 
 def plan_jobs(bags: list, estimators, cases, calibrations: dict,
               warmup_s: Optional[float] = None, grf_dropout: Optional[tuple] = None,
-              model: Optional[str] = None) -> list:
+              model: Optional[str] = None, known_mass: bool = False) -> list:
     """One job per bag. The first of ``cases`` is the main one; the others run on bags with
     walking only; the calibrated hybrid (main case) where the subject has a calibration walk."""
     jobs, trace_job, best = [], None, math.inf
@@ -446,7 +452,7 @@ def plan_jobs(bags: list, estimators, cases, calibrations: dict,
         if 'hybrid' in estimators and subject in calibrations:
             runs.append((CALIBRATED, 'hybrid', cases[0], str(calibrations[subject])))
         job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
-                  grf_dropout=grf_dropout, model=model)
+                  grf_dropout=grf_dropout, model=model, known_mass=known_mass)
         jobs.append(job)
         for i in infos:
             distance = abs(i['speed_kmh'] - 3.0) if i['task'] == 'walk' else math.inf
@@ -588,6 +594,9 @@ def parse_args(argv):
                    help='LSTM model (.safetensors with its .json sidecar, e.g. from ankle_train) '
                         'of the lstm and hybrid estimators, instead of the shipped default; its '
                         'input case must be the case evaluated')
+    p.add_argument('--known-mass', action='store_true',
+                   help="give each bag's body mass (its metadata or sidecar) to the estimators, as "
+                        "a device configured with the user's mass (default: estimated online)")
     p.add_argument('--grf-dropout', metavar='A:B', type=_fractions,
                    help='remove the /grf messages between fractions A and B of every bag\'s '
                         'duration before replaying it (e.g. 0.5:1: the second half), so that F_z '
@@ -644,7 +653,7 @@ def evaluate(args, command: str, spec=None) -> dict:
             raise EvalError(f'--model: {one_line(err)}') from None
         cases = list(dict.fromkeys(model_case if k == AUTO_CASE else k for k in cases))
     jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup, args.grf_dropout,
-                     args.model)
+                     args.model, args.known_mass)
     results = run_jobs(jobs, args.jobs, progress=not args.no_progress)
     for message in dict.fromkeys(w for r in results for w in r.warnings):
         print(f'{PROG}: warning: {one_line(message)}', file=sys.stderr)
