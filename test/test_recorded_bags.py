@@ -169,3 +169,13 @@ def test_known_mass_configures_the_bags_mass_on_the_estimators(bags, tmp_path):
     assert config.body_mass_kg == mass and est.body_mass_source == 'config'
     _, default = ev._estimator('hybrid', 'IV', None)
     assert default.body_mass_kg == 0.0              # 0 = estimated online
+
+
+def test_a_topic_without_messages_is_not_in_the_bag(tmp_path):
+    """A trial without EMG (an import from a lab without it) has no empty /emg connection."""
+    trial = _trial(0, 3.0, duration=1.0)
+    trial.emg_published[:] = False
+    path = write_trial_bag(tmp_path / 'no_emg', trial)
+    topics = [t['topic_metadata']['name'] for t in yaml.safe_load(
+        (path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['topics_with_message_count']]
+    assert c.EMG not in topics and c.IMU in topics and c.GRF in topics

@@ -190,10 +190,13 @@ def write_trial_bag(path, trials, truth: bool = True, namespace: str = '',
     out = StreamWriter(path, version=version, storage=storage, custom_data={TRIALS_KEY: info},
                        compress=compress)
     try:
+        rows = [trial_rows(trial, start, truth) for trial, start in zip(trials, starts)]
+        used = {tr.topic for per_trial in rows for tr in per_trial if len(tr.stamp_ns)}
         for topic in c.SENSOR_TOPICS + (c.TRUTH_TOPICS if truth else ()):
-            out.add_topic(topic_name(topic, namespace), c.TOPIC_TYPES[topic])
-        for trial, start in zip(trials, starts):
-            _write_rows(out, trial_rows(trial, start, truth), namespace)
+            if topic in used:     # a topic without messages (no EMG in the source) is left out
+                out.add_topic(topic_name(topic, namespace), c.TOPIC_TYPES[topic])
+        for per_trial in rows:
+            _write_rows(out, [tr for tr in per_trial if tr.topic in used], namespace)
     except BaseException:
         out.abort()
         shutil.rmtree(out.partial, ignore_errors=True)   # nothing half-written stays behind
