@@ -5,6 +5,7 @@ import gzip
 import json
 from pathlib import Path
 
+import c3d
 import numpy as np
 import pytest
 
@@ -12,8 +13,6 @@ from ankle_estimator import contract as c
 from ankle_estimator.io.bags import align_to_imu, read_sensor_bag
 from ankle_estimator.labdata import readers
 from ankle_estimator.labdata.cli import main
-
-c3d = pytest.importorskip('c3d')
 
 REAL = Path(__file__).resolve().parents[1].parent / 'shared' / 'real-gait'
 RATE, ANALOG_RATE, DURATION = 100.0, 1000.0, 2.0
