@@ -179,3 +179,19 @@ def test_a_topic_without_messages_is_not_in_the_bag(tmp_path):
     topics = [t['topic_metadata']['name'] for t in yaml.safe_load(
         (path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['topics_with_message_count']]
     assert c.EMG not in topics and c.IMU in topics and c.GRF in topics
+
+
+def test_sensor_noise_is_the_simulators_reproducible_and_leaves_the_truth(bags):
+    bag = read_sensor_bag(bags / 'lab_0_1', truth=True)
+    a, b = ev.with_sensor_noise(bag, 1), ev.with_sensor_noise(bag, 1)
+    other = ev.with_sensor_noise(bag, 2)
+    gyro = a.imu['gyro_y'] - bag.imu['gyro_y']
+    assert np.array_equal(a.imu['gyro_y'], b.imu['gyro_y'])
+    assert not np.array_equal(a.imu['gyro_y'], other.imu['gyro_y'])
+    from ankle_sim.sensors import SensorNoise
+    assert np.std(gyro) == pytest.approx(SensorNoise().gyro_std, rel=0.1)
+    force = a.get(c.GRF)['force_z'] - bag.get(c.GRF)['force_z']
+    assert np.std(force) == pytest.approx(SensorNoise().force_std, rel=0.1)
+    for topic in (c.ANKLE_TRUTH, c.GRF_TRUTH):
+        for name, v in bag.get(topic).values.items():
+            assert np.array_equal(a.get(topic).values[name], v)

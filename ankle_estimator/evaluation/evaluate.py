@@ -163,6 +163,34 @@ def auto_case(topics) -> str:
     return 'III'
 
 
+def with_sensor_noise(bag, seed: int):
+    """A copy of ``bag`` whose sensor topics carry the simulator's default sensor noise
+    (:class:`ankle_sim.sensors.SensorNoise`: white noise per sample, a constant gyro bias drawn per
+    bag), for recordings whose sensors are derived from a lab reference and noise-free."""
+    import zlib
+    from dataclasses import replace
+    from ankle_estimator.io.bags import Series
+    from ankle_sim.sensors import SensorNoise
+    noise = SensorNoise()
+    rng = np.random.default_rng([seed, zlib.crc32(Path(bag.path).name.encode())])
+    std = {(c.IMU, 'gyro_y'): noise.gyro_std, (c.IMU, 'acc_z'): noise.acc_std,
+           (c.GRF, 'force_z'): noise.force_std, (c.GRF, 'force_x'): noise.force_std,
+           (c.GRF, 'torque_y'): noise.torque_std, (c.KNEE, 'position'): noise.knee_std,
+           (c.EMG, 'data'): noise.emg_std}
+    topics = dict(bag.topics)
+    for topic, series in bag.topics.items():
+        values = dict(series.values)
+        for name, v in series.values.items():
+            if (topic, name) in std:
+                values[name] = v + rng.normal(0.0, std[(topic, name)], np.shape(v))
+        if topic == c.IMU:
+            values['gyro_y'] = values['gyro_y'] + rng.normal(0.0, noise.gyro_bias_std)
+        if topic == c.EMG:
+            values['data'] = np.clip(values['data'], 0.0, None)
+        topics[topic] = Series(series.stamp_ns, series.log_ns, values)
+    return replace(bag, topics=topics)
+
+
 def without_grf(bag, start_fraction: float, end_fraction: float):
     """A copy of ``bag`` without the /grf messages stamped between fractions ``start_fraction``
     and ``end_fraction`` of the IMU's stamp span (a force-sensor dropout)."""
@@ -192,6 +220,7 @@ class Job:
     grf_dropout: Optional[tuple] = None  # (start, end) fractions of the bag without /grf
     model: Optional[str] = None  # LSTM model of lstm and hybrid (None: the shipped default)
     known_mass: bool = False     # configure each bag's body mass (its metadata) on the estimators
+    sensor_noise: Optional[int] = None   # seed: add the simulator's sensor noise to the sensors
 
 
 @dataclass
@@ -290,6 +319,8 @@ def score_bag(job: Job) -> BagResult:
         out.warnings.append(f'skipped {job.path}: no ground truth ({c.ANKLE_TRUTH}, '
                             f'{c.GRF_TRUTH}) or no {c.IMU}')
         return out
+    if job.sensor_noise is not None:
+        bag = with_sensor_noise(bag, job.sensor_noise)
     if job.grf_dropout is not None:
         bag = without_grf(bag, *job.grf_dropout)
     aligned = align_to_imu(bag)
@@ -439,7 +470,8 @@ def calibration_bags(directory) -> dict:
 
 def plan_jobs(bags: list, estimators, cases, calibrations: dict,
               warmup_s: Optional[float] = None, grf_dropout: Optional[tuple] = None,
-              model: Optional[str] = None, known_mass: bool = False) -> list:
+              model: Optional[str] = None, known_mass: bool = False,
+              sensor_noise: Optional[int] = None) -> list:
     """One job per bag. The first of ``cases`` is the main one; the others run on bags with
     walking only; the calibrated hybrid (main case) where the subject has a calibration walk."""
     jobs, trace_job, best = [], None, math.inf
@@ -452,7 +484,8 @@ def plan_jobs(bags: list, estimators, cases, calibrations: dict,
         if 'hybrid' in estimators and subject in calibrations:
             runs.append((CALIBRATED, 'hybrid', cases[0], str(calibrations[subject])))
         job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
-                  grf_dropout=grf_dropout, model=model, known_mass=known_mass)
+                  grf_dropout=grf_dropout, model=model, known_mass=known_mass,
+                  sensor_noise=sensor_noise)
         jobs.append(job)
         for i in infos:
             distance = abs(i['speed_kmh'] - 3.0) if i['task'] == 'walk' else math.inf
@@ -597,6 +630,11 @@ def parse_args(argv):
     p.add_argument('--known-mass', action='store_true',
                    help="give each bag's body mass (its metadata or sidecar) to the estimators, as "
                         "a device configured with the user's mass (default: estimated online)")
+    p.add_argument('--sensor-noise', type=int, metavar='SEED',
+                   help="add the simulator's sensor noise (ankle_sim.sensors.SensorNoise: gyro "
+                        "0.025 rad/s and a bias, acc 0.08 m/s², force 3.5 N, ...) to the sensor "
+                        "topics before replaying, for recordings whose sensors are derived from a "
+                        "lab reference and so noise-free (the ground truth stays as it is)")
     p.add_argument('--grf-dropout', metavar='A:B', type=_fractions,
                    help='remove the /grf messages between fractions A and B of every bag\'s '
                         'duration before replaying it (e.g. 0.5:1: the second half), so that F_z '
@@ -653,7 +691,7 @@ def evaluate(args, command: str, spec=None) -> dict:
             raise EvalError(f'--model: {one_line(err)}') from None
         cases = list(dict.fromkeys(model_case if k == AUTO_CASE else k for k in cases))
     jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup, args.grf_dropout,
-                     args.model, args.known_mass)
+                     args.model, args.known_mass, args.sensor_noise)
     results = run_jobs(jobs, args.jobs, progress=not args.no_progress)
     for message in dict.fromkeys(w for r in results for w in r.warnings):
         print(f'{PROG}: warning: {one_line(message)}', file=sys.stderr)
