@@ -7,7 +7,8 @@
 
 Protocol (both): every bag replayed as ``ankle_replay`` does; the force sensor removed for the
 second half of each bag (``--grf-dropout 0.5:1``), so "F_z in dropout" is the second half and "F_z
-with the sensor" the first; the first 0.3 s (bags < 10 s) not scored; input case per dataset: the
+with the sensor" the first; the simulator's sensor noise on the sensor topics (``--sensor-noise
+1``: the imported IMU of Schreiber and Hamner is an exact derivative of the reference); the first 0.3 s (bags < 10 s) not scored; input case per dataset: the
 richest the bag's topics allow (Schreiber IV with EMG, Hamner and Kuopio III). Normalized RMSE in %
 of the trial's true range, mean over trials; walking (Schreiber, Kuopio) and running (Hamner)
 apart. Kuopio is one stride: a check of real IMU signals, not a benchmark.
@@ -45,7 +46,8 @@ def evaluate(bags: list, out: Path, estimators, cases, model=None) -> list:
     """Per-trial score rows of ``ankle_eval`` on ``bags``."""
     from ankle_estimator.evaluation import evaluate as ev
     argv = [str(b) for b in bags] + ['--estimators', *estimators, '--cases', *cases,
-                                     '--grf-dropout', '0.5:1', '--out', str(out), '--no-progress']
+                                     '--grf-dropout', '0.5:1', '--sensor-noise', '1', '--out', str(out),
+                                     '--no-progress']
     if model:
         argv += ['--model', str(model)]
     ev.evaluate(ev.parse_args(argv), 'ankle_eval ' + shlex.join(argv))
