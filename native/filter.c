@@ -281,6 +281,10 @@ static int update_batch(Filter *f, const Item *items, int m, int linear, double 
         SensorStat *st = &f->s[items[j].sensor];
         note_entry(f, items[j].sensor, K_NIS);
         st->nis = nis[j];
+        if (items[j].sensor == S_GYRO) {
+            f->has_gyro_nis = 1;
+            f->gyro_nis = nis[j];
+        }
         if (!ok[j]) {
             bump(f, items[j].sensor, K_GATED);
             st->gated_in_row++;
@@ -360,6 +364,28 @@ static int fuse(Filter *f, const Opt in[N_VALIDATED], double stamp, double dt, c
         f->last_nis += joint;
     }
     return OK;
+}
+
+/* FilterEstimator._adapted: q_scale (NULL = 1) with the adapted scale on theta_dot, in buf. */
+static const double *adapted(const Filter *f, const double *q_scale, double *buf)
+{
+    if (f->q_theta_dot_scale == 1.0)
+        return q_scale;
+    for (int i = 0; i < f->p.n; i++)
+        buf[i] = q_scale ? q_scale[i] : 1.0;
+    buf[f->p.theta_dot] *= f->q_theta_dot_scale;
+    return buf;
+}
+
+/* FilterEstimator._adapt_q: covariance matching of the gyro, log s += dt/T (min(nis, 50) - 1),
+ * s in [1, q_adapt_max]. */
+static void adapt_q(Filter *f, double dt)
+{
+    if (!f->has_gyro_nis || dt <= 0.0 || f->p.q_adapt_max == 1.0)
+        return;
+    double step = dt / f->p.q_adapt_time_s * (fmin(f->gyro_nis, 50.0) - 1.0);
+    double s = f->q_theta_dot_scale * exp(step);
+    f->q_theta_dot_scale = fmin(fmax(s, 1.0), f->p.q_adapt_max);
 }
 
 /* FilterEstimator._init_core: the prior, keeping the gyro bias if asked and finite. */
@@ -462,6 +488,7 @@ void filter_reset(Filter *f)
     f->repairs = 0;
     f->entries = 0;
     f->last_nis = 0.0;
+    f->q_theta_dot_scale = 1.0;
     f->has_t = 0;
     f->has_last = 0;
     init_core(f, 0);
@@ -474,7 +501,7 @@ int filter_step(Filter *f, double stamp, int stamp_ok, const Opt sensors[N_VALID
                 const Extra *extra, int n_extra, const double *q_scale, Output *out)
 {
     int grf_valid = 0, acc_valid = 0, status;
-    double dt, acc = 0.0;
+    double dt, acc = 0.0, scaled[N_MAX];
     f->counts[C_STEPS]++;
     if (!stamp_ok) {
         f->counts[C_BAD_STAMPS]++;
@@ -484,9 +511,12 @@ int filter_step(Filter *f, double stamp, int stamp_ok, const Opt sensors[N_VALID
             estimate(f, 0.0, out);
         return OK;
     }
-    status = advance(f, stamp, q_scale, &dt);
+    status = advance(f, stamp, adapted(f, q_scale, scaled), &dt);
+    f->has_gyro_nis = 0;
     if (status == OK)
         status = fuse(f, sensors, stamp, dt, extra, n_extra, &grf_valid, &acc_valid, &acc);
+    if (status == OK)
+        adapt_q(f, dt);
     if (status == OK)
         status = enforce_consistency(f, grf_valid, acc_valid, acc);
     if (status == PYTHON_ERROR)

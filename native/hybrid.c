@@ -1,6 +1,9 @@
 /* HybridEstimator.step (ankle_estimator/core/hybrid.py): the LSTM step, its angle (always) and F_z
  * (while the force sensor is missing; from the second LSTM if there is one) as pseudo-measurements with variances inflated to one
- * independent look per correlation time, the raised Q_t of F_z in dropouts, the UKF step, and
+ * independent look per correlation time, the noise adaptation (the angle check against the
+ * gyro scaling the angle's R; the F_z scale fit against the force sensor while the body mass
+ * is the prior's), the raised
+ * Q_t of F_z in dropouts, the UKF step, and
  * the per-user calibration's covariance scales and angle drift variance. The LSTM scales
  * forces with the UKF's body mass (one estimator, fed by the UKF). */
 #include <math.h>
@@ -14,6 +17,12 @@ static double py_max(double a, double b)
     return b > a ? b : a;
 }
 
+/* Python's min(a, b): a unless b < a. */
+static double py_min(double a, double b)
+{
+    return b < a ? b : a;
+}
+
 void hybrid_reset(Hybrid *h)
 {
     filter_reset(&h->filter);
@@ -21,6 +30,10 @@ void hybrid_reset(Hybrid *h)
     if (h->has_grf_lstm)
         lstm_reset(&h->grf_lstm);
     h->has_last_stamp = 0;
+    h->check.has_last = 0;
+    h->check.d = h->check.ms = h->check.expected = 0.0;
+    h->check.scale = 1.0;
+    h->grf_sums[0] = h->grf_sums[1] = 0.0;
 }
 
 /* HybridEstimator._dt: time since the previous sample for the variance inflation (nominal when
@@ -37,19 +50,99 @@ static double sample_dt(Hybrid *h, double stamp)
     return (h->p.dt_min <= dt && dt <= h->p.dt_max) ? dt : h->p.nominal_dt;
 }
 
-/* The LSTM's pseudo-measurements of this step into extra; returns how many. */
-static int pseudo_measurements(const HybridParams *p, const LstmEstimate *e, double dt, int grf_missing,
-                               Extra extra[2])
+/* HybridEstimator._check_angle: the LSTM angle's change against the gyro's, high-passed into d;
+ * its windowed mean square over its model value, rho, sets the angle's R scale (rho where > 1). */
+static void check_angle(Hybrid *h, double stamp, const Reading *r, double theta, double var_v)
 {
-    double c_theta = p->theta_r_scale * py_max(p->theta_corr_time_s / dt, 1.0);
+    const HybridParams *p = &h->p;
+    const FilterParams *fp = &h->filter.p;
+    AngleCheck *c = &h->check;
+    if (stamp - h->lstm.t0 < p->theta_check_start_s) {      /* the LSTM is still settling */
+        c->has_last = 0;
+        c->d = 0.0;
+        return;
+    }
+    int had_last = c->has_last;
+    double last_theta = c->last_theta, last_stamp = c->last_stamp;
+    c->has_last = 1;
+    c->last_theta = theta;
+    c->last_stamp = stamp;
+    if (!had_last)
+        return;
+    double dt = stamp - last_stamp;
+    if (!(p->dt_min <= dt && dt <= p->dt_max)) {
+        c->d = 0.0;
+        return;
+    }
+    double tau = p->theta_check_time_s;
+    double decay = exp(-dt / tau);
+    /* the gyro as the filter validates its range: -gyro_abs_max <= gyro <= gyro_abs_max */
+    int gyro_ok = r->gyro.has && isfinite(r->gyro.v)
+                  && fp->valid_lo[0] <= r->gyro.v && r->gyro.v <= fp->valid_hi[0];
+    if (!gyro_ok) {                                         /* nothing to compare with: d decays */
+        c->d *= decay;
+        return;
+    }
+    double d = decay * c->d + (theta - last_theta) - (r->gyro.v - h->filter.core.x[fp->gyro_bias]) * dt;
+    double expected = var_v * tau / (tau + p->theta_corr_time_s)
+                      + p->theta_error_var * tau / (tau + p->theta_error_time_s)
+                      + 0.5 * fp->var_gyro * dt * tau;
+    double w = -expm1(-dt / p->theta_check_window_s);
+    c->d = d;
+    c->ms += w * (d * d - c->ms);
+    c->expected += w * (expected - c->expected);
+    c->scale = py_min(py_max(c->ms / c->expected, 1.0), p->theta_r_scale_max);
+}
+
+/* HybridEstimator._grf_gain: a of the F_z scale fit. */
+static double grf_gain(const Hybrid *h, double prior_a)
+{
+    double k = h->p.grf_fit_mean_bw * h->p.grf_fit_prior_s / h->p.grf_fit_window_s;
+    return (h->grf_sums[1] + k * prior_a) / (h->grf_sums[0] + k);
+}
+
+/* HybridEstimator._fit_grf: update the F_z scale fit with a valid force reading; the F_z
+ * pseudo-measurement (the LSTM's own once the body mass is estimated or given). */
+static double fit_grf(Hybrid *h, const Reading *r, double f_lstm, double dt)
+{
+    const BodyMass *mass = &h->filter.mass;
+    const FilterParams *fp = &h->filter.p;
+    double weight = mass->value * mass->g, unit = mass->prior_kg * mass->g;
+    double x = f_lstm / weight;
+    if (r->grf_z.has && isfinite(r->grf_z.v) && fp->valid_lo[2] <= r->grf_z.v && r->grf_z.v <= fp->valid_hi[2]) {
+        double w = -expm1(-dt / h->p.grf_fit_window_s);
+        h->grf_sums[0] += w * (x - h->grf_sums[0]);
+        h->grf_sums[1] += w * (r->grf_z.v / unit - h->grf_sums[1]);
+    }
+    if (!body_mass_is_prior(mass))
+        return f_lstm;
+    return grf_gain(h, weight / unit) * x * unit;
+}
+
+void hybrid_adaptation(const Hybrid *h, double out[3])
+{
+    const BodyMass *mass = &h->filter.mass;
+    double weight = mass->value * mass->g, unit = mass->prior_kg * mass->g;
+    out[0] = h->check.expected > 0 ? h->check.ms / h->check.expected : 0.0;
+    out[1] = h->check.scale;
+    out[2] = body_mass_is_prior(mass) ? grf_gain(h, weight / unit) * unit / weight : 1.0;
+}
+
+/* The LSTM's pseudo-measurements of this step into extra (F_z: z_grf, the fitted one with the
+ * adaptation); returns how many. */
+static int pseudo_measurements(const Hybrid *h, const LstmEstimate *e, double dt, int grf_missing,
+                               double var_v, double z_grf, Extra extra[2])
+{
+    const HybridParams *p = &h->p;
+    double c_theta = h->check.scale * py_max(p->theta_corr_time_s / dt, 1.0);
     extra[0].sensor = S_LSTM_THETA;
     extra[0].value = e->theta + p->theta_offset_rad;
-    extra[0].variance = c_theta * py_max(e->var_theta, p->min_variance_theta);
+    extra[0].variance = c_theta * var_v;
     if (!grf_missing)
         return 1;
     double c_grf = p->grf_r_scale * py_max(p->grf_corr_time_s / dt, 1.0);
     extra[1].sensor = S_LSTM_GRF;
-    extra[1].value = e->grf_z;
+    extra[1].value = z_grf;
     extra[1].variance = c_grf * py_max(e->var_grf, p->min_variance_grf_bw * (e->weight * e->weight));
     return 2;
 }
@@ -80,8 +173,16 @@ int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output 
     }
     double dt = sample_dt(h, stamp);
     int grf_missing = !r->grf_z.has || !isfinite(r->grf_z.v);
-    if (lstm_on)
-        n_extra = pseudo_measurements(&h->p, &lstm, dt, grf_missing, extra);
+    if (lstm_on) {
+        const HybridParams *p = &h->p;
+        double var_v = p->theta_r_scale * py_max(lstm.var_theta, p->min_variance_theta);
+        double z_grf = lstm.grf_z;
+        if (p->adaptation) {
+            check_angle(h, stamp, r, lstm.theta, var_v);
+            z_grf = fit_grf(h, r, z_grf, dt);
+        }
+        n_extra = pseudo_measurements(h, &lstm, dt, grf_missing, var_v, z_grf, extra);
+    }
     Opt sensors[N_VALIDATED] = {r->gyro, r->acc, r->grf_z, r->torque};
     int status = filter_step(&h->filter, stamp, stamp_ok, sensors, extra, n_extra,
                              grf_missing ? h->p.q_dropout : NULL, out);

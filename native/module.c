@@ -46,7 +46,7 @@ typedef struct {
 static const Field FILTER_DOUBLES[] = {
     FP(c), FP(var_gyro), FP(var_grf), FP(var_torque), FP(load_share), FP(load_share_std),
     FP(acc_std), FP(acc_bound_sigmas), FP(theta_prior_density), FP(theta_eq), FP(gate),
-    FP(max_backstep_s), FP(max_gap_s)};
+    FP(max_backstep_s), FP(max_gap_s), FP(q_adapt_time_s), FP(q_adapt_max)};
 #define BM(name) {"mass_" #name, offsetof(BodyMass, name)}
 static const Field MASS_DOUBLES[] = {BM(prior_kg), BM(stride_s), BM(min_acc), BM(min_force_n),
                                      BM(swing_share), BM(g)};
@@ -56,7 +56,9 @@ static const Field LSTM_DOUBLES[] = {LS(logvar_min), LS(logvar_max), LS(rate_hz)
 static const Field HYBRID_DOUBLES[] = {
     HP(theta_corr_time_s), HP(grf_corr_time_s), HP(theta_r_scale), HP(grf_r_scale),
     HP(theta_offset_rad), HP(min_variance_theta), HP(min_variance_grf_bw), HP(nominal_dt),
-    HP(dt_min), HP(dt_max)};
+    HP(dt_min), HP(dt_max), HP(theta_check_time_s), HP(theta_check_window_s), HP(theta_check_start_s),
+    HP(theta_r_scale_max), HP(theta_error_var), HP(theta_error_time_s),
+    HP(grf_fit_window_s), HP(grf_fit_prior_s), HP(grf_fit_mean_bw)};
 #define COUNT(table) ((int)(sizeof(table) / sizeof(table[0])))
 
 static PyObject *spec_item(PyObject *spec, const char *key)
@@ -240,6 +242,7 @@ static int parse_filter(PyObject *spec, Filter *f)
         || read_fields(spec, FILTER_DOUBLES, COUNT(FILTER_DOUBLES), p) < 0
         || spec_int(spec, "grf", 0, n - 1, &p->grf) < 0
         || spec_int(spec, "gyro_bias", 0, n - 1, &p->gyro_bias) < 0
+        || spec_int(spec, "theta_dot", 0, n - 1, &p->theta_dot) < 0
         || spec_indices(spec, "out", p->out, 3, n) < 0
         || spec_int(spec, "torque_a", 0, n - 1, &p->torque_a) < 0
         || spec_int(spec, "torque_b", 0, n - 1, &p->torque_b) < 0
@@ -338,7 +341,8 @@ static int parse_hybrid(PyObject *spec, Hybrid *h)
         return -1;
     }
     if (parse_lstm(spec, &h->lstm) < 0 || read_fields(spec, HYBRID_DOUBLES, COUNT(HYBRID_DOUBLES), p) < 0
-        || spec_doubles(spec, "q_dropout", p->q_dropout, h->filter.p.n) < 0)
+        || spec_doubles(spec, "q_dropout", p->q_dropout, h->filter.p.n) < 0
+        || spec_int(spec, "adaptation", 0, 1, &p->adaptation) < 0)
         return -1;
     PyObject *grf = spec_item(spec, "grf_lstm");
     if (grf == NULL)
@@ -631,7 +635,7 @@ static PyObject *Estimator_counters(Estimator *self, PyObject *unused)
             if (status < 0)
                 goto fail;
         }
-    return Py_BuildValue("(NldN)", counts, f->repairs, f->last_nis, entries);
+    return Py_BuildValue("(NlddN)", counts, f->repairs, f->last_nis, f->q_theta_dot_scale, entries);
 fail:
     Py_XDECREF(counts);
     Py_XDECREF(entries);
@@ -660,6 +664,18 @@ static PyObject *doubles_tuple(const double *v, int n)
     return t;
 }
 
+/* (theta_check, theta_r_scale, grf_gain) of the hybrid's noise adaptation. */
+static PyObject *Estimator_adaptation(Estimator *self, PyObject *unused)
+{
+    if (!self->hybrid) {
+        PyErr_SetString(PyExc_TypeError, "native estimator: the UKF alone has no noise adaptation");
+        return NULL;
+    }
+    double v[3];
+    hybrid_adaptation(&self->h, v);
+    return doubles_tuple(v, 3);
+}
+
 /* (x, P row-major) of the full state, as tuples. */
 static PyObject *Estimator_state(Estimator *self, PyObject *unused)
 {
@@ -674,6 +690,8 @@ static PyMethodDef Estimator_methods[] = {
      "(counts, covariance repairs, last joint NIS, [(order, kind, sensor, value)]) for health."},
     {"mass", (PyCFunction)Estimator_mass, METH_NOARGS, "(body mass in use [kg], its source)."},
     {"state", (PyCFunction)Estimator_state, METH_NOARGS, "(x, P row-major) of the full state, tuples."},
+    {"adaptation", (PyCFunction)Estimator_adaptation, METH_NOARGS,
+     "(theta_check, theta_r_scale, grf_gain) of the hybrid's noise adaptation."},
     {NULL, NULL, 0, NULL},
 };
 

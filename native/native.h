@@ -92,6 +92,8 @@ typedef struct {
     double gate;
     long gate_max_consecutive, stuck_repeats;
     double max_backstep_s, max_gap_s;
+    int theta_dot;                              /* state index of the adapted Q scale */
+    double q_adapt_time_s, q_adapt_max;         /* FilterEstimator._adapt_q */
 } FilterParams;
 
 /* The reference's single-entry cache of ProcessModel._for_dt: `key` is the dt its cache holds.
@@ -147,6 +149,9 @@ typedef struct {
     long repairs;                   /* covariance repairs since reset */
     unsigned long entries;          /* per-sensor dict entries made since reset */
     double last_nis;
+    double q_theta_dot_scale;       /* the adapted scale of Q of theta_dot (_adapt_q) */
+    int has_gyro_nis;               /* the gyro was fused this step, with NIS gyro_nis */
+    double gyro_nis;
     int has_t;
     double t;                       /* the filter's clock [s] */
     int has_last;
@@ -223,7 +228,20 @@ typedef struct {
     int calibrated;
     double cal_scale[2][9];                     /* per grf_missing: outer(s, s) of the variance scales */
     double calibration_drift_var;               /* added to the calibrated angle variance [rad^2] */
+    /* the noise adaptation (HybridConfig.noise_adaptation and the fields after it) */
+    int adaptation;
+    double theta_check_time_s, theta_check_window_s, theta_check_start_s;
+    double theta_r_scale_max, theta_error_var, theta_error_time_s;   /* e: sigma_e^2, T_e */
+    double grf_fit_window_s, grf_fit_prior_s, grf_fit_mean_bw;
 } HybridParams;
+
+/* The angle check's state (HybridEstimator._check_*): the last sample it took, the high-passed
+ * disagreement d of the LSTM angle with the gyro, the windowed means of d^2 and of its model
+ * value, and the R scale they give. */
+typedef struct {
+    int has_last;
+    double last_theta, last_stamp, d, ms, expected, scale;
+} AngleCheck;
 
 typedef struct {
     Filter filter;
@@ -233,9 +251,13 @@ typedef struct {
     HybridParams p;
     int has_last_stamp;
     double last_stamp;
+    AngleCheck check;
+    double grf_sums[2];             /* the F_z scale fit: windowed means of x and y */
 } Hybrid;
 
 void hybrid_reset(Hybrid *h);
 int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output *out);
+/* HybridEstimator.adaptation: out = theta_check, theta_r_scale, grf_gain. */
+void hybrid_adaptation(const Hybrid *h, double out[3]);
 
 #endif

@@ -393,7 +393,7 @@ def test_looped_bag_starts_a_new_timeline_and_replays_the_second_pass_like_the_f
     n = walk.n
     assert len(out['stamp']) == 2 * n
     np.testing.assert_array_equal(out['stamp'][n:], clean['stamp'])
-    settled = slice(200, None)
+    settled = slice(300, None)   # after 1.5 s: the hybrid's 2 s adaptation window has forgotten the first pass
     np.testing.assert_allclose(out['theta'][n:][settled], clean['theta'][settled], atol=1e-3)
     np.testing.assert_allclose(out['grf_z'][n:][settled], clean['grf_z'][settled], atol=0.1)
     assert all(int(out['status'][s][2]['rejected']) == 0 for s in ('imu', 'grf', 'knee', 'emg'))

@@ -384,7 +384,7 @@ def test_stuck_sensor_and_gating():
 
 def test_gate_releases_after_persistent_innovation():
     """A real step change that the gate first rejects is accepted after gate_max_consecutive."""
-    cfg = FilterConfig(gate_max_consecutive=10, body_mass_kg=70.0)
+    cfg = FilterConfig(gate_max_consecutive=10, body_mass_kg=70.0, q_theta_dot_adapt_max=1.0)  # the gate alone
     est = make_estimator('ekf', cfg)
     for k in range(400):
         est.step(Measurement(stamp=0.005 * k, gyro_y=0.0))
@@ -513,3 +513,36 @@ def test_an_unloaded_force_sensor_reading_exact_zeros_is_not_stuck(backend):
     for k in range(30):
         est.step(Measurement(stamp=2.0 + 0.005 * k, gyro_y=0.0, acc_z=9.8, grf_z=812.0))
     assert est.health['stuck']['grf'] == 30 - est.cfg.stuck_repeats + 1
+
+
+@pytest.mark.parametrize('backend', ['python', 'native'])
+def test_q_of_theta_dot_adapts_to_a_harder_ankle_than_the_model_expects(backend):
+    """Running-like ankle rate bursts (8 rad/s within 20 ms, as at a real foot strike) are far
+    outside q_theta_dot's white torque: with the adaptation the gyro is followed, not gated, and
+    the angle stays on the integral of the rate; on gentle motion the scale stays at 1."""
+    from ankle_estimator.core.factory import make_estimator as make
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 4.0, 0.005)
+    bursts = np.zeros_like(t)
+    for t0 in np.arange(0.3, 4.0, 0.7):       # one burst per "stride": up and back within 0.1 s
+        bursts += 8.0 * np.exp(-0.5 * ((t - t0) / 0.012) ** 2) - 8.0 * np.exp(-0.5 * ((t - t0 - 0.06) / 0.012) ** 2)
+    rate = 1.5 * np.sin(2 * np.pi * 1.4 * t) + bursts
+    theta = np.cumsum(rate) * 0.005
+    errors, scales = {}, {}
+    for adapt_max in (1.0, 20.0):
+        est = make('ukf', body_mass_kg=70.0, backend=backend, q_theta_dot_adapt_max=adapt_max,
+                   theta_prior_density=math.inf)
+        th = []
+        for k, tk in enumerate(t):
+            th.append(est.step(Measurement(stamp=float(tk), gyro_y=float(rate[k] + rng.normal(0, 0.025)),
+                                           acc_z=float(9.8 + rng.normal(0, 0.08)))).theta)
+        err = np.array(th) - theta
+        errors[adapt_max] = np.sqrt(np.mean((err - err.mean())[t > 0.5] ** 2))
+        scales[adapt_max] = est.health['gated'].get('gyro', 0)
+    # measured (python): 0.046 rad and 78 gated gyro samples without, 0.009 rad and 0 gated with
+    assert errors[20.0] < 0.3 * errors[1.0] and scales[20.0] < 0.2 * max(scales[1.0], 1)
+    gentle = make('ukf', body_mass_kg=70.0, backend=backend)
+    for k, tk in enumerate(t):
+        gentle.step(Measurement(stamp=float(tk), gyro_y=float(1.5 * np.sin(2 * np.pi * 1.4 * tk) + rng.normal(0, 0.025)),
+                                acc_z=float(9.8 + rng.normal(0, 0.08))))
+    assert gentle.health['q_theta_dot_scale'] < 1.5

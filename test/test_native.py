@@ -221,7 +221,9 @@ def test_ukf_equals_the_reference(fault, walk):
     if fault == 'stuck':
         assert set(health['stuck']) == {'gyro', 'acc', 'grf'}
     if fault == 'outliers':
-        assert health['gate_released']['gyro'] >= 1 and health['gated']['grf'] >= 10
+        # the spike is gated; the persistent offset is gated at first, then followed through
+        # the adapted Q of theta_dot (FilterEstimator._adapt_q) before the gate releases it
+        assert health['gated']['gyro'] >= 2 and health['gated']['grf'] >= 10
     if fault == 'bad_stamps':
         assert all(health[k] >= 1 for k in ('bad_stamps', 'duplicate_stamps', 'out_of_order', 'time_backward',
                                             'time_gaps'))

@@ -28,6 +28,18 @@ Per IMU sample ``t``:
    them to the information of one independent look per correlation time ``tau_corr``.
    While the force sensor is missing, Q_t of F_z is raised (``q_grf_dropout_scale``) so that
    the state follows the pseudo-measurement rather than the last real reading.
+   On top of that, both variances are checked online against the physical sensors of this
+   person (``noise_adaptation``, docs/hybrid.md "Noise adaptation"):
+
+   * the angle: the LSTM angle's change against the gyro's (a real measurement of the angle's
+     rate), high-passed (``theta_check_time_s``) into d; rho = the windowed mean square of d
+     (``theta_check_window_s``) over what the filter's model of the LSTM's error allows. The
+     angle's R is scaled by rho where rho > 1 (covariance matching; at most
+     ``theta_r_scale_max``): an LSTM whose shape disagrees with the gyro loses weight within a
+     stride or two and regains it when it agrees again;
+   * F_z: until the body mass estimate has converged, the LSTM's F_z (in body weights) is
+     scaled by this person's weight as the force sensor shows it (ratio of windowed means,
+     ``grf_fit_window_s``, a prior worth ``grf_fit_prior_s`` of data) instead of the prior's.
 4. **Consistency**: the UKF's physical bounds and SPD covariance guards (see filters/).
 
 Without a calibration the UKF keeps the model-based UKF's weak pull of the angle toward the
@@ -46,8 +58,8 @@ import numpy as np
 from ankle_estimator.core.calibration import Calibration
 from ankle_estimator.contract import G
 from ankle_estimator.core.filters.estimators import UnscentedKalmanFilterEstimator
-from ankle_estimator.core.filters.model import (GRF_Z, MEASUREMENTS, N_STATE, THETA, FilterConfig, MarkovState,
-                                           linear_measurement, reject_unknown_fields, widen)
+from ankle_estimator.core.filters.model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, N_STATE, THETA, FilterConfig,
+                                                MarkovState, linear_measurement, reject_unknown_fields, widen)
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.core.lstm.infer import LSTMEstimator
 from ankle_estimator.core.lstm.io import LSTMModel, default_model_path, load_model
@@ -59,6 +71,9 @@ NOMINAL_DT_S = 0.005
 DT_RANGE_S = (1e-4, 0.5)
 #: Index of the LSTM angle's slow error e in the hybrid's UKF state (after the model's states).
 THETA_ERROR = N_STATE
+#: The mean of F_z over a gait cycle, about half the body weight: the weight of the F_z scale
+#: fit's prior per second of it [BW].
+GRF_FIT_MEAN_BW = 0.5
 
 
 @dataclass
@@ -76,18 +91,33 @@ class HybridConfig:
     min_variance_grf_bw: float = 1e-6   # floor of the LSTM F_z variance [BW^2]
     calibration_drift_std_rad: float = 0.007  # calibrated: drift of the angle offset away from
     #                                           the calibration walk's speed and task [rad]
+    # --- noise adaptation (docs/hybrid.md, "Noise adaptation") ------------------------------------
+    noise_adaptation: bool = True       # the angle check and the F_z fit below (False: neither)
+    theta_check_time_s: float = 0.5     # high-pass of the LSTM angle's disagreement d with the gyro [s]
+    theta_check_window_s: float = 2.0   # window of the mean square of d [s]
+    theta_check_start_s: float = 0.2    # the LSTM's settling after a (re)start, not checked [s]
+    theta_r_scale_max: float = 1000.0   # bound of the R scale (>= 1) [1]
+    grf_fit_window_s: float = 5.0       # window of the F_z scale fit's means [s]
+    grf_fit_prior_s: float = 2.0        # weight of its prior (the body weight in use) [s of data]
 
     @classmethod
     def from_dict(cls, values: dict) -> 'HybridConfig':
         """Build from a mapping; unknown keys and values that are not finite and > 0 (>= 0 for
-        the drift, any finite offset) raise ValueError naming them."""
+        the drift, >= 1 for ``theta_r_scale_max``, any finite offset; a bool for
+        ``noise_adaptation``) raise ValueError naming them."""
         reject_unknown_fields(cls, values, 'hybrid')
         cfg = cls(**values)
         for f in fields(cls):
+            if f.type in (bool, 'bool'):
+                if not isinstance(getattr(cfg, f.name), bool):
+                    raise ValueError(f'hybrid parameter {f.name} must be true or false, got '
+                                     f'{getattr(cfg, f.name)!r}')
+                continue
             value = float(getattr(cfg, f.name))
-            lowest = {'theta_offset_rad': -math.inf, 'calibration_drift_std_rad': 0.0}.get(f.name)
+            lowest = {'theta_offset_rad': -math.inf, 'calibration_drift_std_rad': 0.0,
+                      'theta_r_scale_max': 1.0}.get(f.name)
             if not math.isfinite(value) or (value <= 0 if lowest is None else value < lowest):
-                need = ' and > 0' if lowest is None else (' and >= 0' if lowest == 0.0 else '')
+                need = ' and > 0' if lowest is None else ('' if lowest == -math.inf else f' and >= {lowest:g}')
                 raise ValueError(f'hybrid parameter {f.name} must be finite{need}, got {value!r}')
         return cfg
 
@@ -164,6 +194,15 @@ class HybridEstimator:
         if self.grf_lstm is not None:
             self.grf_lstm.reset()
         self._last_stamp: Optional[float] = None
+        # the angle check: (LSTM angle, stamp) of the last sample it took, the high-passed
+        # disagreement d with the gyro, the windowed means of d^2 and of its model value, the
+        # R scale they give
+        self._check_last: Optional[tuple] = None
+        self._check_d = self._check_ms = self._check_expected = 0.0
+        self._theta_r_adapt = 1.0
+        # the F_z scale fit: windowed means of the LSTM's x [BW] and the sensor's y [prior
+        # body weights]
+        self._grf_sums = [0.0, 0.0]
 
     @property
     def model(self):
@@ -194,13 +233,16 @@ class HybridEstimator:
             cfg = self.cfg
             var_theta, var_grf = lstm.covariance[0, 0], grf.covariance[2, 2]
             weight2 = (self.lstm.body_mass_kg * G) ** 2
-            c_theta = cfg.theta_r_scale * max(cfg.theta_corr_time_s / dt, 1.0)
-            extra['lstm_theta'] = (lstm.theta + cfg.theta_offset_rad,
-                                   c_theta * max(var_theta, cfg.min_variance_theta))
+            var_v = cfg.theta_r_scale * max(var_theta, cfg.min_variance_theta)
+            z_grf = grf.grf_z
+            if cfg.noise_adaptation:
+                self._check_angle(m, lstm.theta, var_v)
+                z_grf = self._fit_grf(m, z_grf, dt)
+            c_theta = self._theta_r_adapt * max(cfg.theta_corr_time_s / dt, 1.0)
+            extra['lstm_theta'] = (lstm.theta + cfg.theta_offset_rad, c_theta * var_v)
             if grf_missing:
                 c_grf = cfg.grf_r_scale * max(cfg.grf_corr_time_s / dt, 1.0)
-                extra['lstm_grf'] = (grf.grf_z,
-                                     c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
+                extra['lstm_grf'] = (z_grf, c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
         q_scale = self._q_dropout if grf_missing else 1.0
         estimate = self.ukf.step_with(m, extra, q_scale)
         if self._cal_scales is not None:
@@ -208,6 +250,87 @@ class HybridEstimator:
             covariance[0, 0] += self.cfg.calibration_drift_std_rad ** 2
             estimate = replace(estimate, covariance=covariance)   # the UKF's own stays unscaled
         return estimate
+
+    def _check_angle(self, m: Measurement, theta: float, var_v: float) -> None:
+        """The angle check (docs/hybrid.md, "Noise adaptation"). d: the LSTM angle's change since
+        the last sample minus the gyro's (rate minus the filter's bias estimate, times the
+        interval), high-passed with ``theta_check_time_s``; rho: the windowed mean square of d
+        over its value under the filter's model of the LSTM's error (``var_v`` with
+        ``theta_corr_time_s``, the slow part e, the gyro's noise); the angle's R scale
+        ``min(max(rho, 1), theta_r_scale_max)``. Not checked: the first
+        ``theta_check_start_s`` after the LSTM's (re)start; a sample without a usable gyro
+        value (d decays) or after an odd interval (d restarts from 0)."""
+        cfg, fcfg = self.cfg, self.ukf.cfg
+        last, stamp = self._check_last, m.stamp
+        if stamp - self.lstm._t0 < cfg.theta_check_start_s:       # the LSTM is still settling
+            self._check_last, self._check_d = None, 0.0
+            return
+        self._check_last = (theta, stamp)
+        if last is None:
+            return
+        dt = stamp - last[1]
+        if not DT_RANGE_S[0] <= dt <= DT_RANGE_S[1]:
+            self._check_d = 0.0
+            return
+        tau = cfg.theta_check_time_s
+        decay = math.exp(-dt / tau)
+        gyro = m.gyro_y
+        if gyro is not None:
+            gyro = float(gyro)
+            if not (math.isfinite(gyro) and -fcfg.gyro_abs_max <= gyro <= fcfg.gyro_abs_max):
+                gyro = None
+        if gyro is None:                                 # nothing to compare with: d decays
+            self._check_d *= decay
+            return
+        d = decay * self._check_d + (theta - last[0]) - (gyro - self.ukf.core.x[GYRO_BIAS]) * dt
+        expected = (var_v * tau / (tau + cfg.theta_corr_time_s)
+                    + cfg.theta_error_std_rad ** 2 * tau / (tau + cfg.theta_error_time_s)
+                    + 0.5 * fcfg.gyro_std ** 2 * dt * tau)
+        w = -math.expm1(-dt / cfg.theta_check_window_s)
+        self._check_d = d
+        self._check_ms += w * (d * d - self._check_ms)
+        self._check_expected += w * (expected - self._check_expected)
+        self._theta_r_adapt = min(max(self._check_ms / self._check_expected, 1.0), cfg.theta_r_scale_max)
+
+    def _fit_grf(self, m: Measurement, f_lstm: float, dt: float) -> float:
+        """The F_z scale fit (docs/hybrid.md, "Noise adaptation"). The LSTM's F_z is in body
+        weights; until the body mass estimate has converged (source 'prior'), the weight W it is
+        scaled with is the prior's. Meanwhile the force sensor shows this person's scale: with
+        windowed means (``grf_fit_window_s``) of the LSTM's x = F_lstm / W [BW] and of the
+        sensor's y = F_z / W0 (W0 the prior body weight, a fixed unit) while it gives a valid
+        value, the F_z pseudo-measurement is ``a x W0``, ``a = (mean y + k W/W0) / (mean x + k)``,
+        the prior a = W/W0 (the uncorrected LSTM) weighing as ``grf_fit_prior_s`` of data
+        (``k = GRF_FIT_MEAN_BW * grf_fit_prior_s / grf_fit_window_s``). Once the mass is
+        estimated or given, the LSTM's own F_z. Returns the F_z pseudo-measurement [N]."""
+        cfg, mass = self.cfg, self.ukf.mass
+        weight, unit = mass.value * G, mass.prior_kg * G
+        x = f_lstm / weight
+        sums = self._grf_sums
+        grf, (lo, hi) = m.grf_z, self.ukf.cfg.grf_valid_n
+        if grf is not None and math.isfinite(grf) and lo <= grf <= hi:
+            w = -math.expm1(-dt / cfg.grf_fit_window_s)
+            sums[0] += w * (x - sums[0])
+            sums[1] += w * (grf / unit - sums[1])
+        if mass.source != 'prior':
+            return f_lstm
+        return self._grf_gain(weight / unit) * x * unit
+
+    def _grf_gain(self, prior_a: float) -> float:
+        """a of the F_z scale fit (the LSTM's F_z [BW] to the sensor's [prior body weights])."""
+        cfg = self.cfg
+        k = GRF_FIT_MEAN_BW * cfg.grf_fit_prior_s / cfg.grf_fit_window_s
+        return (self._grf_sums[1] + k * prior_a) / (self._grf_sums[0] + k)
+
+    @property
+    def adaptation(self) -> dict:
+        """The noise adaptation's state now: ``theta_check`` (rho, the angle check's mean-square
+        ratio), ``theta_r_scale`` (the factor on the angle's R), ``grf_gain`` (the F_z scale fit
+        as a factor on the LSTM's F_z; 1 once the body mass is estimated or given)."""
+        mass = self.ukf.mass
+        weight, unit = mass.value * G, mass.prior_kg * G
+        gain = self._grf_gain(weight / unit) * unit / weight if mass.source == 'prior' else 1.0
+        rho = self._check_ms / self._check_expected if self._check_expected > 0 else 0.0
+        return {'theta_check': rho, 'theta_r_scale': self._theta_r_adapt, 'grf_gain': gain}
 
     def _dt(self, stamp: float) -> float:
         """Time since the previous sample [s] for the variance inflation (NOMINAL_DT_S when

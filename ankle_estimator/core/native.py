@@ -91,7 +91,7 @@ def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
     return {
         'n': n, 'x0': x0, 'P0': P0, 'lo': ukf._lo, 'hi': ukf._hi,
         'Wm': Wm, 'Wc': Wc, 'c': c, 'process': process,
-        'grf': GRF_Z, 'gyro_bias': GYRO_BIAS, 'out': (0, 1, 2),     # Estimate: x[0], x[1], x[2] as _estimate
+        'grf': GRF_Z, 'gyro_bias': GYRO_BIAS, 'theta_dot': THETA_DOT, 'out': (0, 1, 2),     # Estimate: x[0], x[1], x[2] as _estimate
         'torque_row': torque_row, 'torque_a': R_COP, 'torque_b': GRF_Z,
         'measurements': tuple(_measurement_spec(ukf, name, rng) for name in SENSOR_MEASUREMENTS),
         'valid_lo': np.array([-cfg.gyro_abs_max, -cfg.acc_abs_max, cfg.grf_valid_n[0], -cfg.grf_torque_abs_max]),
@@ -101,6 +101,7 @@ def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
         'acc_bound_sigmas': cfg.acc_bound_sigmas, 'theta_prior_density': cfg.theta_prior_density,
         'theta_eq': cfg.theta_eq_rad, 'gate': ukf.gate, 'gate_max_consecutive': cfg.gate_max_consecutive,
         'stuck_repeats': cfg.stuck_repeats, 'max_backstep_s': cfg.max_backstep_s, 'max_gap_s': cfg.max_gap_s,
+        'q_adapt_time_s': cfg.q_theta_dot_adapt_time_s, 'q_adapt_max': cfg.q_theta_dot_adapt_max,
         'mass_fixed_kg': mass.fixed, 'mass_prior_kg': mass.prior_kg, 'mass_window': mass.window,
         'mass_min_samples': mass.min_samples, 'mass_every': mass.every, 'mass_stride_s': mass.stride_s,
         'mass_min_acc': mass.MIN_ACC, 'mass_min_force_n': mass.MIN_FORCE_N,
@@ -131,7 +132,7 @@ def _hybrid_spec(hybrid) -> dict:
     """Everything the C hybrid takes from the Python HybridEstimator ``hybrid`` beyond its UKF:
     its LSTM's spec, the hybrid's tunables, and the spec of the F_z LSTM (``grf_lstm``, None if
     the angle's LSTM serves both)."""
-    from ankle_estimator.core.hybrid import DT_RANGE_S, NOMINAL_DT_S
+    from ankle_estimator.core.hybrid import DT_RANGE_S, GRF_FIT_MEAN_BW, NOMINAL_DT_S
     cfg, cal = hybrid.cfg, hybrid.calibration
     return {
         **_lstm_spec(hybrid.lstm),
@@ -141,6 +142,12 @@ def _hybrid_spec(hybrid) -> dict:
         'theta_offset_rad': cfg.theta_offset_rad, 'min_variance_theta': cfg.min_variance_theta,
         'min_variance_grf_bw': cfg.min_variance_grf_bw, 'q_dropout': hybrid._q_dropout,
         'nominal_dt': NOMINAL_DT_S, 'dt_min': DT_RANGE_S[0], 'dt_max': DT_RANGE_S[1],
+        'adaptation': bool(cfg.noise_adaptation), 'theta_check_time_s': cfg.theta_check_time_s,
+        'theta_check_window_s': cfg.theta_check_window_s, 'theta_check_start_s': cfg.theta_check_start_s,
+        'theta_r_scale_max': cfg.theta_r_scale_max,
+        'theta_error_var': cfg.theta_error_std_rad ** 2, 'theta_error_time_s': cfg.theta_error_time_s,
+        'grf_fit_window_s': cfg.grf_fit_window_s, 'grf_fit_prior_s': cfg.grf_fit_prior_s,
+        'grf_fit_mean_bw': GRF_FIT_MEAN_BW,
         'calibration': None if cal is None else (hybrid._cal_scales[False], hybrid._cal_scales[True],
                                                  cfg.calibration_drift_std_rad ** 2),
     }
@@ -187,7 +194,7 @@ class _NativeEstimator:
     @property
     def health(self) -> dict:
         """The reference's health dict (FilterEstimator.health), same keys in the same order."""
-        counts, repairs, last_nis, entries = self._core.counters()
+        counts, repairs, last_nis, q_scale, entries = self._core.counters()
         out = dict(zip(COUNTS, counts))
         out['covariance_repairs'] = repairs
         per_sensor = {kind: {} for kind in KINDS}
@@ -196,6 +203,7 @@ class _NativeEstimator:
         out.update(per_sensor)
         out['last_nis'] = last_nis
         out['body_mass_kg'], out['body_mass_source'] = self._core.mass()
+        out['q_theta_dot_scale'] = q_scale
         return out
 
     @property
@@ -233,3 +241,8 @@ class NativeHybridEstimator(_NativeEstimator):
         self.calibration = reference.calibration
         self.model = reference.model
         self._build(_filter_spec(reference.ukf), _hybrid_spec(reference))
+
+    @property
+    def adaptation(self) -> dict:
+        """The noise adaptation's state now, as HybridEstimator.adaptation."""
+        return dict(zip(('theta_check', 'theta_r_scale', 'grf_gain'), self._core.adaptation()))

@@ -38,8 +38,8 @@ from ankle_estimator.interface import Estimate, Measurement
 
 from .ekf import ExtendedKalmanFilter
 from .kf import KalmanFilter
-from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, POPULATION_MASS_KG, FilterConfig, MarkovState,
-                    MeasurementFunction, ProcessModel, ankle_torque, widen)
+from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, POPULATION_MASS_KG, THETA_DOT, FilterConfig,
+                    MarkovState, MeasurementFunction, ProcessModel, ankle_torque, widen)
 from .ukf import NumericalFailure, QScale, make_ukf
 
 #: Sensors whose exact 0.0 is a normal reading when unloaded, never a stuck value.
@@ -116,6 +116,8 @@ class FilterEstimator:
         self.last_nis = 0.0
         self._run: Dict[str, Tuple[float, int]] = {}      # sensor -> (last value, repeats)
         self._gated_in_row: Dict[str, int] = {}
+        self.q_theta_dot_scale = 1.0     # the adapted scale of q_theta_dot (see _adapt_q)
+        self._gyro_nis: Optional[float] = None
         self._t: Optional[float] = None
         self._last: Optional[Estimate] = None
         self.core = None
@@ -140,8 +142,10 @@ class FilterEstimator:
             return self._last if self._last is not None else self._estimate(0.0)
         stamp = float(stamp)
         try:
-            dt = self._advance(stamp, q_scale)
+            dt = self._advance(stamp, self._adapted(q_scale))
+            self._gyro_nis = None
             grf_valid, acc = self._fuse(m, extra, dt, variances)
+            self._adapt_q(dt)
             self._enforce_consistency(grf_valid, acc)
         except (NumericalFailure, np.linalg.LinAlgError, FloatingPointError):
             self.health_counts['resets'] += 1
@@ -171,6 +175,28 @@ class FilterEstimator:
                 dt_done = dt
         self._t = stamp
         return dt_done
+
+    def _adapted(self, q_scale: QScale) -> QScale:
+        """``q_scale`` with the adapted scale of q_theta_dot applied to THETA_DOT."""
+        if self.q_theta_dot_scale == 1.0:
+            return q_scale
+        scale = np.array(np.broadcast_to(np.asarray(q_scale, float), (self.n,)))
+        scale[THETA_DOT] *= self.q_theta_dot_scale
+        return scale
+
+    def _adapt_q(self, dt: float) -> None:
+        """Covariance matching of the gyro: ``log s += dt/T (nis - 1)`` with the gyro's NIS of
+        this step (nis clipped at 50; T = q_theta_dot_adapt_time_s), s in [1,
+        q_theta_dot_adapt_max]. An ankle that accelerates harder than q_theta_dot allows (a
+        running foot strike) makes the gyro's innovations larger than predicted: Q of theta_dot
+        grows within a few samples, so the gyro is followed instead of gated; where the model
+        fits (NIS about 1), s stays at 1."""
+        cfg = self.cfg
+        if self._gyro_nis is None or dt <= 0.0 or cfg.q_theta_dot_adapt_max == 1.0:
+            return
+        step = dt / cfg.q_theta_dot_adapt_time_s * (min(self._gyro_nis, 50.0) - 1.0)
+        s = self.q_theta_dot_scale * math.exp(step)
+        self.q_theta_dot_scale = min(max(s, 1.0), cfg.q_theta_dot_adapt_max)
 
     def _valid(self, sensor: str, value, lo: float, hi: float) -> Optional[float]:
         """The value if usable; None if absent, counted as rejected or stuck otherwise."""
@@ -253,6 +279,8 @@ class FilterEstimator:
         last_nis = self.per_sensor['nis']
         for sensor, accepted, value, was_released in zip(sensors, ok.tolist(), nis.tolist(), released):
             last_nis[sensor] = value
+            if sensor == 'gyro':
+                self._gyro_nis = value
             if not accepted:
                 self._bump('gated', sensor)
                 in_row[sensor] = in_row.get(sensor, 0) + 1
@@ -299,6 +327,7 @@ class FilterEstimator:
         out['last_nis'] = self.last_nis
         out['body_mass_kg'] = self.mass.value
         out['body_mass_source'] = self.mass.source
+        out['q_theta_dot_scale'] = self.q_theta_dot_scale
         return out
 
     @property

@@ -105,6 +105,8 @@ class FilterConfig:
     q_grf: float = 3e6                  # F_z random walk [N^2/s]
     q_gyro_bias: float = 1e-6           # bias random walk [(rad/s)^2/s]
     q_r_cop: float = 0.02               # lever-arm noise [m^2/s] (stationary std 0.07 m)
+    q_theta_dot_adapt_time_s: float = 0.5  # time constant of the adaptation of q_theta_dot [s]
+    q_theta_dot_adapt_max: float = 20.0    # its largest scale (1 = no adaptation) [1]
     # --- ankle mechanics, for the published torque (I*theta'' is neglected) -------------------
     ankle_damping_nms: float = 0.5      # b [N m s/rad], the simulated cohort's mean
     ankle_stiffness_nm: float = 10.0    # k [N m/rad], the simulated cohort's mean
@@ -172,7 +174,7 @@ class FilterConfig:
         positive = ('theta_prior_density', 'theta_dot_time_s', 'r_cop_time_s', 'theta_leak_time_s', 'gyro_std',
                     'acc_std', 'grf_std', 'grf_torque_std', 'load_share_std',
                     'max_gap_s', 'max_backstep_s', 'alpha', 'theta_dot_max', 'grf_max_n', 'gyro_bias_max',
-                    'stuck_repeats')
+                    'stuck_repeats', 'q_theta_dot_adapt_time_s')
         optional = tuple(name for name in ('body_mass_kg', 'prior_body_mass_kg') if getattr(self, name) is not None)
         for name in positive + optional:
             if not getattr(self, name) > 0:
@@ -180,6 +182,8 @@ class FilterConfig:
         for name in ('q_theta', 'q_theta_dot', 'q_grf', 'q_gyro_bias', 'q_r_cop', 'gate_max_consecutive'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'filter parameter {name} must be >= 0, got {getattr(self, name)!r}')
+        if not self.q_theta_dot_adapt_max >= 1.0:
+            raise ValueError(f'filter parameter q_theta_dot_adapt_max must be >= 1, got {self.q_theta_dot_adapt_max!r}')
         if not all(s > 0 for s in self.prior_std):
             raise ValueError(f'filter parameter prior_std must be > 0 everywhere, got {self.prior_std!r}')
         for name in ('theta_bounds_rad', 'r_cop_bounds_m', 'grf_valid_n'):

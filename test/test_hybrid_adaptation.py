@@ -1,0 +1,159 @@
+"""The hybrid's noise adaptation (docs/hybrid.md, "Noise adaptation") on simulated subjects no
+model was trained on (validation cohort, seed 2000, and a subject of seed 3000 whose gait varies
+beyond the simulated cohort's; never the training cohort, seed 0, nor the test set, seed 1000):
+an LSTM whose angle is made wrong loses weight within a stride or two and the hybrid's angle
+stays at the UKF's or better; it regains the weight when the LSTM is right again; inside an
+early force dropout of a user heavier than the LSTM's prior mass the F_z scale fit makes the
+hybrid's F_z better than the LSTM's and the UKF's; Python and C give the same estimates with
+the adaptation at work. Bounds are about 1.3x the measured values (measured in comments)."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ankle_estimator.core import metrics
+from ankle_estimator.core.factory import make_estimator
+from ankle_estimator.core.filters.estimators import measurements_from_trial
+from ankle_estimator.core.hybrid import HybridConfig, HybridEstimator
+from ankle_sim.cohort import get_subject
+from ankle_sim.sensors import Faults
+from ankle_sim.simulate import simulate_trial
+
+from test_native import everything, hybrid_pair, run_both
+
+VALIDATION = 2000          # cohort seed of the validation subjects
+OFF = {'noise_adaptation': False}
+
+
+def _walk(subject, speed, duration, seed=71, dropouts=((11.0, 12.0),), **kwargs):
+    trial = simulate_trial(get_subject(subject, seed=VALIDATION, **kwargs), 'walk', speed, duration, 200.0,
+                           seed=seed, faults=Faults(dropout_windows=list(dropouts)))
+    return trial, measurements_from_trial(trial)
+
+
+def _swing_scaled(hybrid, start_s=0.0, end_s=np.inf):
+    """Make the python hybrid's LSTM angle wrong from ``start_s`` to ``end_s`` after its first
+    sample: its swing around its running mean x1.6 (the shape of another person's gait)."""
+    step, state = hybrid.lstm.step, {}
+    reset = hybrid.reset
+
+    def wrong(m):
+        e = step(m)
+        t0 = state.setdefault('t0', m.stamp)
+        mean = state.get('mean', e.theta)
+        mean = state['mean'] = mean + 0.002 * (e.theta - mean)
+        if start_s <= m.stamp - t0 < end_s:
+            return replace(e, theta=mean + 1.6 * (e.theta - mean))
+        return e
+    hybrid.lstm.step = wrong
+    hybrid.reset = lambda: (reset(), state.clear())
+    return hybrid
+
+
+def _run(estimator, ms):
+    estimator.reset()
+    x, scale = [], []
+    for m in ms:
+        e = estimator.step(m)
+        x.append((e.theta, e.grf_z))
+        scale.append(estimator.adaptation['theta_r_scale'] if hasattr(estimator, 'adaptation') else 1.0)
+    return np.array(x), np.array(scale)
+
+
+def test_a_wrong_lstm_angle_loses_weight_and_the_hybrid_stays_at_the_ukf():
+    errors = {'ukf': [], 'off': [], 'on': []}
+    for subject in (1, 2):
+        trial, ms = _walk(subject, 2.0, 14.0)
+        warm = trial.t > 2.0
+        for label, estimator in (('ukf', make_estimator('ukf')),
+                                 ('off', _swing_scaled(HybridEstimator(config=HybridConfig(**OFF)))),
+                                 ('on', _swing_scaled(HybridEstimator()))):
+            x, scale = _run(estimator, ms)
+            errors[label].append(metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm))
+            if label == 'on':
+                assert scale[warm].min() > 6.0          # measured 7.7 (subject 1), 8.0 (subject 2)
+    ukf, off, on = (sum(errors[k]) for k in ('ukf', 'off', 'on'))
+    assert off > 1.15 * ukf        # without the adaptation: measured 1.36 x the UKF's (2.25, 2.64 %)
+    assert on <= 1.05 * ukf        # measured 0.68 x (0.88, 1.59 % against 1.83, 1.78 %)
+
+
+def test_the_lstm_regains_its_weight_when_it_agrees_again():
+    trial, ms = _walk(3, 3.0, 16.0, dropouts=())
+    t = trial.t
+    _, scale = _run(_swing_scaled(HybridEstimator(), 4.0, 9.0), ms)
+    assert scale[(t > 2.0) & (t < 4.0)].max() == 1.0     # a right LSTM keeps its full weight
+    first = t[np.argmax((scale > 2.0) & (t > 4.0))]
+    assert 4.0 < first < 5.0                             # measured 4.06 s: within a stride (~1.1 s)
+    assert scale[(t > 5.5) & (t < 9.0)].min() > 5.0      # measured 6.8
+    assert scale[t > 14.0].max() < 1.5                   # measured 1.18, 5 s after it is right again
+
+
+@pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])
+def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subject, mass):
+    """Dropout at 2-4 s, before the body mass estimate has converged: the LSTM's F_z is in the
+    prior's body weights (its training cohort's mean, ~65 kg); the scale fit to the force sensor
+    from the first 2 s gives this user's."""
+    trial, ms = _walk(subject, 3.0 if subject == 0 else 4.0, 8.0, seed=31, dropouts=((2.0, 4.0),), mass_kg=mass)
+    drop = ~trial.grf_published
+    err = {}
+    for label, estimator in (('ukf', make_estimator('ukf')), ('lstm', make_estimator('lstm')),
+                             ('off', make_estimator('hybrid', **OFF)), ('on', make_estimator('hybrid'))):
+        x, _ = _run(estimator, ms)
+        err[label] = metrics.nrmse_pct(trial.grf_z_true, x[:, 1], drop)
+    assert err['off'] > 0.85 * err['lstm']       # measured 0.95 (15.9 vs 16.8 %), 0.95 (17.0 vs 17.9 %)
+    assert err['on'] <= 0.87 * err['lstm']       # measured 0.69 (11.6 %), 0.66 (11.7 %)
+    assert err['on'] <= 0.5 * err['ukf']         # measured 0.30 (UKF 38.6 %), 0.30 (39.2 %)
+
+
+def _exaggerated_walk():
+    """A subject whose gait varies beyond the simulated cohort's (the LSTM disagrees with the
+    gyro: the angle check raises R), heavier than the prior mass (the F_z scale fit works in the
+    early dropout), with every fault of test_native."""
+    subject = replace(get_subject(2, seed=3000, mass_kg=90.0), ankle_rom_scale=1.45, pushoff_shift=0.04,
+                      stance_offset=-0.04, knee_scale=0.65, emg_gains=(2.2, 0.4, 2.2, 0.4))
+    trial = simulate_trial(subject, 'walk', 4.5, 8.0, 200.0, seed=5,
+                           faults=Faults(dropout_windows=[(1.5, 2.5), (4.0, 4.8)]))
+    return measurements_from_trial(trial)
+
+
+def test_native_equals_python_with_the_adaptation_at_work():
+    ms = _exaggerated_walk()
+    reference = HybridEstimator()
+    scales, gains = [], []
+    for m in ms:
+        reference.step(m)
+        scales.append(reference.adaptation['theta_r_scale'])
+        gains.append(reference.adaptation['grf_gain'])
+    assert max(scales) > 8.0 and max(abs(g - 1.0) for g in gains) > 0.1      # measured 11.5, 0.137
+    run_both(*hybrid_pair(), ms)
+    run_both(*hybrid_pair(), everything(ms))
+    native = make_estimator('hybrid')
+    for m in ms:
+        native.step(m)
+    for key, value in reference.adaptation.items():
+        assert native.adaptation[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+def test_on_a_subject_the_lstm_fits_nothing_changes():
+    """A validation subject: the angle check stays below 1 and the dropout comes after the body
+    mass has converged, so the hybrid is the one without the adaptation, to the last bit."""
+    _, ms = _walk(1, 3.0, 10.0, dropouts=((7.0, 8.0),))
+    on, off = make_estimator('hybrid'), make_estimator('hybrid', **OFF)
+    checks = []
+    for m in ms:
+        a, b = on.step(m), off.step(m)
+        assert (a.theta, a.grf_z, a.covariance.tolist()) == (b.theta, b.grf_z, b.covariance.tolist())
+        checks.append(on.adaptation['theta_check'])
+    assert max(checks) < 1.0 and on.body_mass_source == 'estimated'
+    assert off.adaptation == {'theta_check': 0.0, 'theta_r_scale': 1.0, 'grf_gain': 1.0}
+
+
+def test_adaptation_parameters_are_checked():
+    with pytest.raises(ValueError, match='noise_adaptation must be true or false'):
+        HybridConfig.from_dict({'noise_adaptation': 1})
+    with pytest.raises(ValueError, match='theta_r_scale_max must be finite and >= 1'):
+        HybridConfig.from_dict({'theta_r_scale_max': 0.5})
+    with pytest.raises(ValueError, match='grf_fit_window_s'):
+        HybridConfig.from_dict({'grf_fit_window_s': 0.0})
+    assert HybridConfig.from_dict({'theta_r_scale_max': 1.0}).theta_r_scale_max == 1.0
+    assert make_estimator('hybrid', noise_adaptation=False, backend='native').cfg.noise_adaptation is False
