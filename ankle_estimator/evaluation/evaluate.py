@@ -42,7 +42,7 @@ import sys
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional
 
@@ -100,16 +100,12 @@ _NAME_PATTERNS = {
 
 
 def _sidecar(path: Path) -> dict:
-    sidecar = path.with_name(path.name + '.json') if path.is_dir() else path.with_suffix('.json')
-    if not sidecar.is_file():
-        return {}
+    """:func:`ankle_estimator.io.bags.read_sidecar`, its errors as EvalError."""
+    from ankle_estimator.io.bags import BagError, read_sidecar
     try:
-        info = json.loads(sidecar.read_text())
-    except (OSError, ValueError) as err:
-        raise EvalError(f'{sidecar}: unreadable sidecar ({one_line(err)})') from None
-    if not isinstance(info, dict):
-        raise EvalError(f'{sidecar}: the sidecar is not a JSON object')
-    return info
+        return read_sidecar(path)
+    except BagError as err:
+        raise EvalError(one_line(err)) from None
 
 
 def _number(value, default=float('nan')) -> float:
@@ -168,7 +164,6 @@ def with_sensor_noise(bag, seed: int):
     (:class:`ankle_sim.sensors.SensorNoise`: white noise per sample, a constant gyro bias drawn per
     bag), for recordings whose sensors are derived from a lab reference and noise-free."""
     import zlib
-    from dataclasses import replace
     from ankle_estimator.io.bags import Series
     from ankle_sim.sensors import SensorNoise
     noise = SensorNoise()
@@ -194,7 +189,6 @@ def with_sensor_noise(bag, seed: int):
 def without_grf(bag, start_fraction: float, end_fraction: float):
     """A copy of ``bag`` without the /grf messages stamped between fractions ``start_fraction``
     and ``end_fraction`` of the IMU's stamp span (a force-sensor dropout)."""
-    from dataclasses import replace
     from ankle_estimator.io.bags import Series
     grf = bag.get(c.GRF)
     if grf is None:
@@ -233,7 +227,7 @@ class BagResult:
     seconds: float = 0.0
 
 
-_ESTIMATORS = {}    # (name, case, calibration) -> estimator, per worker process
+_ESTIMATORS = {}    # (name, case, calibration, model, mass) -> (estimator, config), per worker process
 
 
 def _estimator(name: str, case: str, calibration: Optional[str], model: Optional[str] = None,

@@ -66,6 +66,29 @@ def topic_name(topic: str, namespace: str = '') -> str:
     return f'/{ns}{topic}' if ns else topic
 
 
+# --- sidecars -----------------------------------------------------------------------------------
+def sidecar_path(path) -> Path:
+    """The JSON sidecar of a bag (``ankle_import`` writes one): ``BAG.json`` beside a bag folder,
+    ``NAME.json`` for a bare ``NAME.mcap``/``.db3``."""
+    path = Path(path)
+    return path.with_suffix('.json') if path.is_file() else path.with_name(path.name + '.json')
+
+
+def read_sidecar(path) -> dict:
+    """The sidecar of the bag at ``path`` as a dict ({} when there is none); BagError naming the
+    file when it is unreadable or not a JSON object."""
+    sidecar = sidecar_path(path)
+    if not sidecar.is_file():
+        return {}
+    try:
+        info = json.loads(sidecar.read_text())
+    except (OSError, ValueError) as err:
+        raise BagError(f'{sidecar}: unreadable sidecar ({err})') from None
+    if not isinstance(info, dict):
+        raise BagError(f'{sidecar}: the sidecar is not a JSON object')
+    return info
+
+
 # --- finding ------------------------------------------------------------------------------------
 def is_bag(path: Path) -> bool:
     """A rosbag2 folder (with metadata.yaml) or a bare .mcap / .db3 file."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.interface import one_line
-from ankle_estimator.io.bags import BagError, write_trial_bag
+from ankle_estimator.io.bags import BagError, sidecar_path, write_trial_bag
 from ankle_estimator.labdata import build, datasets
 from ankle_estimator.labdata.readers import READERS
 from ankle_estimator.labdata.recording import LabDataError, log
@@ -120,7 +120,7 @@ def run(args) -> list:
             written.append(write_trial_bag(out / tr.name, tr.trial))
         except (BagError, OSError) as err:
             raise LabDataError(f'{out / tr.name}: cannot write ({one_line(err)})') from None
-        _write_sidecar(out / f'{tr.name}.json', tr.sidecar)
+        _write_sidecar(sidecar_path(out / tr.name), tr.sidecar)
         s = tr.sidecar
         print(f'{PROG}: wrote {out / tr.name}: {s["duration_s"]:.2f} s, {s["task"]} '
               f'{s["speed_kmh"]:.1f} km/h, {s["body_mass_kg"]:.1f} kg, topics '

@@ -5,14 +5,13 @@ Panels: ankle angle (bag truth; the source IK's angle and the knee's), ankle ang
 (/imu gyro vs d/dt of the truth), vertical GRF / body weight (/grf vs the raw plates or
 OpenSim loads), r_COP = torque.y / force.z, /imu acc_z, and the EMG when the bag has it.
 """
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from ankle_estimator import contract as c
-from ankle_estimator.io.bags import read_sensor_bag
+from ankle_estimator.io.bags import read_sensor_bag, read_sidecar
 from ankle_estimator.labdata import readers
 
 
@@ -40,7 +39,7 @@ def plot_bag(bag, png, dpi: int = 100) -> Path:
     import matplotlib.pyplot as plt
 
     bag = Path(bag)
-    sidecar = json.loads(bag.with_name(bag.name + '.json').read_text())
+    sidecar = read_sidecar(bag)
     data = read_sensor_bag(bag)
     t0 = data.imu.stamp_ns[0]
 

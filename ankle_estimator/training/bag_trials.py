@@ -11,7 +11,6 @@ writes one) or its simulator metadata; the body mass from the sidecar, the metad
 ``--mass``. Subjects are numbered in the order met (``Trial.subject_id``); their names are kept
 in :attr:`BagTrials.subjects` for the splits and the sidecar of the model.
 """
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ankle_estimator import contract as c
-from ankle_estimator.io.bags import BagError, align_to_imu, find_bags, read_sensor_bag
+from ankle_estimator.io.bags import BagError, align_to_imu, find_bags, read_sensor_bag, read_sidecar
 
 
 @dataclass
@@ -37,13 +36,10 @@ class BagTrials:
 
 
 def _identity(path: Path, bag) -> dict:
-    sidecar = path.with_name(path.name + '.json') if path.is_dir() else path.with_suffix('.json')
-    info = {}
-    if sidecar.is_file():
-        try:
-            info = json.loads(sidecar.read_text())
-        except (OSError, ValueError) as err:
-            raise ValueError(f'{sidecar}: unreadable sidecar ({err})') from None
+    try:
+        info = read_sidecar(path)
+    except BagError as err:
+        raise ValueError(str(err)) from None
     trial = bag.trials[0] if bag.trials else {}
     dataset = str(info.get('dataset', 'simulated' if trial else 'unknown'))
     subject = info.get('subject', info.get('subject_id', trial.get('subject_id', path.name)))
