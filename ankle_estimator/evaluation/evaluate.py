@@ -580,7 +580,8 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
         '(`ankle_estimator.core.calibration`) on the subject\'s calibration walk, whose reference '
         'is the only ground truth any estimator sees.', '',
         f'Code: git {code}; models: the shipped defaults (`ankle_estimator/models/`).',
-        '', 'CSV of every table and of every trial: `results/`.', '',
+        '', 'CSV of every table and of every trial: `results/`. The estimators on real '
+        'recordings: [real_data.md](real_data.md) (`bench/real_data.py`).', '',
         tables_markdown(tables), '## Plots', '']
     rel = lambda p: os.path.relpath(p, out)   # noqa: E731
     for title, p in images:
