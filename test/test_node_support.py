@@ -170,7 +170,7 @@ def test_backend_parameter_selects_the_reference_classes():
     ({'estimator': 'foo'}, "parameter 'estimator': 'foo' is not allowed; allowed: hybrid, ukf"),
     ({'input_case': 'V'}, "parameter 'input_case': 'V' is not allowed; allowed: I, II, III, IV"),
     ({'input_case': 4}, "parameter 'input_case': expected a str, got 4 (int)"),
-    ({'body_mass_kg': -1.0}, "parameter 'body_mass_kg': must be >= 0"),
+    ({'body_mass_kg': -1.0}, "parameter 'body_mass_kg': must be >= 20 (or 0)"),
     ({'knee_timeout_s': 0.0}, "parameter 'knee_timeout_s': must be > 0"),
     ({'max_wait_s': math.nan}, "parameter 'max_wait_s': must be finite"),
     ({'publish_markers': 'yes'}, "parameter 'publish_markers': expected a bool"),

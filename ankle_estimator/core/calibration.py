@@ -27,6 +27,15 @@ from ankle_estimator.interface import Measurement
 from ankle_estimator.core.metrics import Z95
 
 FORMAT = 'ankle_estimator.calibration/1'
+#: What a calibration may say: a larger angle offset is a wrong reference (another zero angle,
+#: degrees), a variance factor outside these bounds a broken estimator or reference.
+RANGES = {'theta_offset_rad': (-0.5, 0.5), 'theta_var_scale': (1e-3, 1e4),
+          'grf_var_scale': (1e-3, 1e4), 'grf_dropout_var_scale': (1e-3, 1e4),
+          'body_mass_kg': (20.0, 300.0)}
+#: The reference of a calibration walk must lie in these ranges: [rad] (an ankle never bends
+#: 86 degrees; a larger value is in degrees) and [N] (the sensor validation's bounds).
+TRUTH_THETA_RAD = (-1.5, 1.5)
+TRUTH_GRF_N = (-500.0, 10000.0)
 
 
 class CalibrationError(ValueError):
@@ -52,6 +61,9 @@ class Calibration:
     @classmethod
     def load(cls, path) -> 'Calibration':
         path = Path(path)
+        if path.is_dir():
+            raise CalibrationError(f'calibration {path} is a folder, neither a calibration file '
+                                   'nor a bag (no metadata.yaml or .mcap in it)')
         if not path.is_file():
             raise CalibrationError(f'calibration file {path} does not exist')
         try:
@@ -72,11 +84,22 @@ class Calibration:
             if not isinstance(value, (int, float)) or not math.isfinite(value) or \
                     (name.endswith('scale') and value <= 0):
                 raise CalibrationError(f'calibration file {path}: {name} = {value!r} is not valid')
-        if cal.body_mass_kg is not None and not (isinstance(cal.body_mass_kg, (int, float))
-                                                 and 20.0 <= cal.body_mass_kg <= 300.0):
+        if cal.body_mass_kg is not None and not isinstance(cal.body_mass_kg, (int, float)):
             raise CalibrationError(f'calibration file {path}: body_mass_kg = {cal.body_mass_kg!r} '
-                                   'is not a mass in [20, 300] kg')
+                                   'is not a mass [kg]')
+        try:
+            cal.check()
+        except CalibrationError as err:
+            raise CalibrationError(f'calibration file {path}: {err}') from None
         return cal
+
+    def check(self) -> None:
+        """CalibrationError naming the first value outside :data:`RANGES`."""
+        for name, (lo, hi) in RANGES.items():
+            value = getattr(self, name)
+            if value is not None and not lo <= value <= hi:
+                raise CalibrationError(f'{name} = {value!r} is outside the plausible range '
+                                       f'[{lo:g}, {hi:g}]')
 
 
 def with_dropouts(measurements: Sequence[Measurement], dropout_s: float, every_s: float
@@ -127,6 +150,13 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     truth_grf = np.asarray(truth_grf, dtype=float)
     if len(measurements) != len(truth_theta) or len(measurements) != len(truth_grf):
         raise CalibrationError('calibration needs one reference value per IMU sample')
+    for values, (lo, hi), what in ((truth_theta, TRUTH_THETA_RAD, 'ankle angle [rad]'),
+                                   (truth_grf, TRUTH_GRF_N, 'F_z [N]')):
+        bad = values[np.isfinite(values) & ((values < lo) | (values > hi))]
+        if bad.size:
+            hint = ' (degrees instead of radians?)' if what.startswith('ankle') else ''
+            raise CalibrationError(f'calibration walk {source}: its reference {what} reaches '
+                                   f'{bad[np.argmax(np.abs(bad))]:g}, outside [{lo:g}, {hi:g}]{hint}')
     if np.isfinite(truth_theta).sum() < 200 or np.isfinite(truth_grf).sum() < 200:
         raise CalibrationError(f'calibration walk {source or ""} has too little reference data '
                                '(needs /ankle/ground_truth and /grf/ground_truth)'.replace('  ', ' '))
@@ -136,6 +166,11 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     mass = float(base.body_mass_kg) if base.body_mass_source == 'estimated' else None
     cal = Calibration(body_mass_kg=mass, theta_offset_rad=offset, source=str(source),
                       samples=len(measurements))
+    lo, hi = RANGES['theta_offset_rad']
+    if not lo <= offset <= hi:
+        raise CalibrationError(f'calibration walk {source}: the estimate is {offset:+.2f} rad off '
+                               f'its reference on average, beyond [{lo:g}, {hi:g}] rad: a reference '
+                               'with another zero angle or unit?')
 
     # variance scales, measured with the offset and mass in place
     dropped = with_dropouts(measurements, dropout_s, dropout_every_s)
@@ -144,4 +179,8 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     cal.theta_var_scale = _variance_scale(truth_theta - x[:, 0], var[:, 0])
     cal.grf_var_scale = _variance_scale(np.where(missing, np.nan, truth_grf - x[:, 1]), var[:, 1])
     cal.grf_dropout_var_scale = _variance_scale(np.where(missing, truth_grf - x[:, 1], np.nan), var[:, 1])
+    try:
+        cal.check()
+    except CalibrationError as err:
+        raise CalibrationError(f'calibration walk {source}: {err}') from None
     return cal

@@ -59,7 +59,8 @@ from ankle_estimator.core.calibration import Calibration
 from ankle_estimator.contract import G
 from ankle_estimator.core.filters.estimators import UnscentedKalmanFilterEstimator
 from ankle_estimator.core.filters.model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, N_STATE, THETA, FilterConfig,
-                                                MarkovState, linear_measurement, reject_unknown_fields, widen)
+                                                MarkovState, check_ranges, linear_measurement,
+                                                reject_unknown_fields, widen)
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.core.lstm.infer import LSTMEstimator
 from ankle_estimator.core.lstm.io import LSTMModel, default_model_path, load_model
@@ -119,7 +120,21 @@ class HybridConfig:
             if not math.isfinite(value) or (value <= 0 if lowest is None else value < lowest):
                 need = ' and > 0' if lowest is None else ('' if lowest == -math.inf else f' and >= {lowest:g}')
                 raise ValueError(f'hybrid parameter {f.name} must be finite{need}, got {value!r}')
+        check_ranges(cfg, HYBRID_RANGES, 'hybrid')
         return cfg
+
+
+#: The plausible range of every number of a HybridConfig (see FILTER_RANGES).
+HYBRID_RANGES = {
+    'theta_error_time_s': (1e-3, 1e3), 'theta_error_std_rad': (1e-6, 1.0),
+    'theta_corr_time_s': (1e-4, 100.0), 'grf_corr_time_s': (1e-4, 100.0),
+    'theta_r_scale': (1e-6, 1e6), 'grf_r_scale': (1e-6, 1e6), 'q_grf_dropout_scale': (1e-3, 1e6),
+    'theta_offset_rad': (-0.5, 0.5), 'min_variance_theta': (1e-12, 1.0),
+    'min_variance_grf_bw': (1e-12, 1.0), 'calibration_drift_std_rad': (0.0, 1.0),
+    'theta_check_time_s': (1e-3, 100.0), 'theta_check_window_s': (1e-3, 1e3),
+    'theta_check_start_s': (1e-3, 100.0), 'theta_r_scale_max': (1.0, 1e6),
+    'grf_fit_window_s': (1e-3, 1e3), 'grf_fit_prior_s': (1e-3, 1e3),
+}
 
 
 def lstm_angle_error(cfg: HybridConfig) -> MarkovState:

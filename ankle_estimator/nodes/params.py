@@ -16,6 +16,11 @@ from ankle_estimator.core.sync import SENSORS, SyncConfig, config_for_case
 
 ESTIMATOR_PREFIX = 'filter.'
 EXECUTORS = ('events', 'single')
+#: make_estimator's own arguments (see NodeConfig.estimator_kwargs) -> the node parameter that
+#: sets each; a ``filter.`` parameter of such a name would clash with it.
+FACTORY_ARGUMENTS = {'name': 'estimator', 'backend': 'backend', 'input_case': 'input_case',
+                     'model_path': 'model_path', 'calibration': 'calibration',
+                     'body_mass_kg': 'body_mass_kg'}
 
 
 @dataclass(frozen=True)
@@ -26,6 +31,8 @@ class Param:
     choices: Tuple = ()
     minimum: float = None        # inclusive lower bound for numbers
     positive: bool = False       # number must be > 0
+    maximum: float = None        # inclusive upper bound for numbers
+    off: float = None            # a value outside the bounds that is allowed (it means 'off')
 
 
 PARAMETERS = (
@@ -37,31 +44,38 @@ PARAMETERS = (
     Param('model_path', '', "LSTM model file; '' = the shipped default of the input case (for "
           "case IV the hybrid then takes F_z in dropouts from the shipped end-to-end model)"),
     Param('calibration', '', "per-user calibration file produced by calibration; '' = none"),
-    Param('body_mass_kg', 0.0, 'user body mass [kg]; 0 = estimate online', minimum=0.0),
-    Param('imu_timeout_s', 0.1, 'IMU silent this long [s] = reported as an error', positive=True),
-    Param('grf_timeout_s', 0.05, 'force sensor left out after this silence [s]', positive=True),
-    Param('knee_timeout_s', 0.1, 'knee encoder left out after this silence [s]', positive=True),
-    Param('emg_timeout_s', 0.1, 'EMG left out after this silence [s]', positive=True),
+    Param('body_mass_kg', 0.0, 'user body mass [kg]; 0 = estimate online', minimum=20.0,
+          maximum=300.0, off=0.0),
+    Param('imu_timeout_s', 0.1, 'IMU silent this long [s] = reported as an error', positive=True,
+          maximum=60.0),
+    Param('grf_timeout_s', 0.05, 'force sensor left out after this silence [s]', positive=True,
+          maximum=60.0),
+    Param('knee_timeout_s', 0.1, 'knee encoder left out after this silence [s]', positive=True,
+          maximum=60.0),
+    Param('emg_timeout_s', 0.1, 'EMG left out after this silence [s]', positive=True,
+          maximum=60.0),
     Param('hold_sensors', '', "comma-separated sensors (grf, knee, emg) whose last value is reused "
           "until its timeout instead of once; '' = none"),
     Param('sync_tolerance_s', 0.0005, 'a stamped value up to this much newer than the IMU sample '
-          'is fused with it [s]', minimum=0.0),
+          'is fused with it [s]', minimum=0.0, maximum=1.0),
     Param('emg_tolerance_s', 0.0005, 'the same for EMG, which has no header: it is stamped '
-          'by its arrival relative to the latest IMU sample [s]', minimum=0.0),
+          'by its arrival relative to the latest IMU sample [s]', minimum=0.0, maximum=1.0),
     Param('max_wait_s', 0.001, 'longest wait for sensors due at an IMU stamp before estimating '
-          'without them [s]; 0 = never wait', minimum=0.0),
+          'without them [s]; 0 = never wait', minimum=0.0, maximum=1.0),
     Param('max_future_s', 0.5, 'stamps further ahead of the node clock are rejected [s]; '
-          '0 = no check', minimum=0.0),
+          '0 = no check', minimum=0.0, maximum=86400.0),
     Param('time_jump_s', 0.1, 'a backward stamp step larger than this resets the estimator [s]',
-          minimum=0.0),
-    Param('max_gap_s', 1.0, 'an IMU gap larger than this resets the estimator [s]', positive=True),
+          minimum=0.0, maximum=86400.0),
+    Param('max_gap_s', 1.0, 'an IMU gap larger than this resets the estimator [s]', positive=True,
+          maximum=86400.0),
     Param('imu_frame_id', 'imu', "required frame_id of /imu; '' = any"),
     Param('grf_frame_id', 'ankle', "required frame_id of /grf; '' = any"),
     Param('publish_markers', True, 'publish the sagittal leg MarkerArray'),
-    Param('marker_rate_hz', 30.0, 'MarkerArray rate [Hz]', positive=True),
+    Param('marker_rate_hz', 30.0, 'MarkerArray rate [Hz]', minimum=0.1, maximum=1000.0),
     Param('marker_frame_id', 'ankle', 'frame of the markers (the shank/ankle frame)'),
-    Param('body_height_m', 1.70, 'user height [m], sets the drawn segment lengths', positive=True),
-    Param('diagnostics_period_s', 1.0, '/diagnostics period [s]', positive=True),
+    Param('body_height_m', 1.70, 'user height [m], sets the drawn segment lengths', minimum=0.5,
+          maximum=2.5),
+    Param('diagnostics_period_s', 1.0, '/diagnostics period [s]', minimum=0.01, maximum=3600.0),
     Param('executor', 'events', 'rclpy executor: events (EventsExecutor) or single '
           '(SingleThreadedExecutor)', choices=EXECUTORS),
 )
@@ -110,14 +124,22 @@ def _check(p: Param, value):
     if p.choices and value not in p.choices:
         raise ConfigError(f"parameter '{p.name}': {value!r} is not allowed; allowed: "
                           + ', '.join(p.choices))
-    if expected is float:
+    if expected is float and value != p.off:
         if not math.isfinite(value):
             raise ConfigError(f"parameter '{p.name}': must be finite, got {value!r}")
         if p.positive and not value > 0:
             raise ConfigError(f"parameter '{p.name}': must be > 0, got {value!r}")
         if p.minimum is not None and value < p.minimum:
-            raise ConfigError(f"parameter '{p.name}': must be >= {p.minimum:g}, got {value!r}")
+            raise ConfigError(f"parameter '{p.name}': must be >= {p.minimum:g}{_or_off(p)}, "
+                              f'got {value!r}')
+        if p.maximum is not None and value > p.maximum:
+            raise ConfigError(f"parameter '{p.name}': must be <= {p.maximum:g}{_or_off(p)}, "
+                              f'got {value!r}')
     return value
+
+
+def _or_off(p: Param) -> str:
+    return '' if p.off is None else f' (or {p.off:g})'
 
 
 def unknown_parameters(names) -> list:
@@ -143,6 +165,10 @@ def load_node_config(values: Dict[str, Any]) -> NodeConfig:
         frames={'imu': v['imu_frame_id'], 'grf': v['grf_frame_id']})
     estimator_params = {k[len(ESTIMATOR_PREFIX):]: val for k, val in values.items()
                         if k.startswith(ESTIMATOR_PREFIX)}
+    clash = sorted(set(estimator_params) & set(FACTORY_ARGUMENTS))
+    if clash:
+        raise ConfigError(f"parameter '{ESTIMATOR_PREFIX}{clash[0]}': not an estimator parameter; "
+                          f"set the node parameter '{FACTORY_ARGUMENTS[clash[0]]}' instead")
     return NodeConfig(
         estimator=v['estimator'], backend=v['backend'], input_case=v['input_case'], model_path=v['model_path'],
         calibration=v['calibration'], body_mass_kg=v['body_mass_kg'],
@@ -157,8 +183,18 @@ def parameter_table() -> str:
     """The parameters as a Markdown table (for --help and the README)."""
     rows = ['| parameter | default | meaning |', '|---|---|---|']
     for p in PARAMETERS:
-        allowed = ' (' + ' \\| '.join(p.choices) + ')' if p.choices else ''
+        allowed = ' (' + ' \\| '.join(p.choices) + ')' if p.choices else _range(p)
         rows.append(f'| `{p.name}` | `{p.default!r}` | {p.help}{allowed} |')
     rows.append(f'| `{ESTIMATOR_PREFIX}*` | – | passed to the estimator '
                 '(e.g. `filter.alpha`, see FilterConfig) |')
     return '\n'.join(rows)
+
+
+def _range(p: Param) -> str:
+    """' (allowed: ...)' for a number with bounds, else ''."""
+    if p.minimum is None and p.maximum is None and not p.positive:
+        return ''
+    lo = '(0' if p.positive and p.minimum is None else f'[{p.minimum:g}'
+    hi = '' if p.maximum is None else f'{p.maximum:g}]'
+    off = '' if p.off is None else f' or {p.off:g}'
+    return f' (allowed: {lo}, {hi or "inf)"}{off})'

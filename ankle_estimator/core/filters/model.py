@@ -190,6 +190,7 @@ class FilterConfig:
             lo, hi = getattr(self, name)
             if not lo < hi:
                 raise ValueError(f'filter parameter {name} needs lower < upper, got {(lo, hi)!r}')
+        check_ranges(self, FILTER_RANGES, 'filter')
         if not 0.0 < self.gate_probability <= 1.0:
             raise ValueError(f'filter parameter gate_probability must be in (0, 1], got {self.gate_probability!r}')
         if self.theta_leak_time_s == self.theta_dot_time_s:
@@ -210,6 +211,49 @@ class FilterConfig:
         hi = np.array([self.theta_bounds_rad[1], self.theta_dot_max, self.grf_max_n, self.gyro_bias_max,
                        self.r_cop_bounds_m[1]])
         return lo, hi
+
+
+#: What a FilterConfig field may be: (lowest, highest), inclusive, for a number or for every
+#: element of a tuple (``prior_std``: one range per state); ``inf`` where it means "off". The
+#: physical plausibility of a setting, beyond which it is a typo or a unit error (rad vs deg,
+#: g vs kg); the type and the > 0 / lower < upper checks of :meth:`FilterConfig.validate` stay.
+FILTER_RANGES = {
+    'theta_eq_rad': (-1.0, 1.0), 'theta_prior_density': (1e-9, math.inf),
+    'theta_leak_time_s': (1e-3, math.inf), 'theta_dot_time_s': (1e-3, 1e3),
+    'r_cop_mean_m': (-0.1, 0.3), 'r_cop_time_s': (1e-3, 1e3),
+    'q_theta': (0.0, 1.0), 'q_theta_dot': (0.0, 1e6), 'q_grf': (0.0, 1e10),
+    'q_gyro_bias': (0.0, 1.0), 'q_r_cop': (0.0, 10.0),
+    'q_theta_dot_adapt_time_s': (1e-3, 1e3), 'q_theta_dot_adapt_max': (1.0, 1e6),
+    'ankle_damping_nms': (0.0, 100.0), 'ankle_stiffness_nm': (0.0, 1e4),
+    'gyro_std': (1e-6, 10.0), 'acc_std': (1e-6, 100.0), 'grf_std': (1e-3, 1e4),
+    'grf_torque_std': (1e-4, 1e3), 'load_share': (0.0, 1.0), 'load_share_std': (1e-3, 10.0),
+    'acc_bound_sigmas': (0.0, 100.0),
+    'body_mass_kg': (20.0, 300.0), 'prior_body_mass_kg': (20.0, 300.0),
+    'prior_std': ((1e-6, 10.0), (1e-6, 100.0), (1e-3, 1e5), (1e-6, 10.0), (1e-6, 10.0)),
+    'theta_bounds_rad': (-math.pi, math.pi), 'theta_dot_max': (0.0, 100.0),
+    'grf_max_n': (0.0, 1e5), 'gyro_bias_max': (0.0, 10.0), 'r_cop_bounds_m': (-1.0, 1.0),
+    'gyro_abs_max': (0.0, 1e3), 'acc_abs_max': (0.0, 1e4), 'grf_valid_n': (-1e5, 1e5),
+    'grf_torque_abs_max': (0.0, 1e5), 'r_cop_min_load_n': (0.0, 1e4),
+    'stuck_repeats': (2, 1_000_000),       # 1 would call every value stuck
+    'gate_probability': (0.0, 1.0), 'gate_max_consecutive': (0, 1_000_000),
+    'max_gap_s': (0.0, 86400.0), 'max_backstep_s': (0.0, 86400.0),
+    'alpha': (1e-4, 10.0), 'beta': (0.0, 10.0), 'kappa': (0.0, 10.0),
+}
+
+
+def check_ranges(config, ranges: dict, what: str) -> None:
+    """ValueError naming the first field of ``config`` (a dataclass) outside ``ranges`` (field
+    -> (lo, hi), or a tuple of those for a tuple field); None values (= unset) are not checked."""
+    for name, bounds in ranges.items():
+        value = getattr(config, name)
+        if value is None:
+            continue
+        pairs = zip(value, bounds) if isinstance(value, tuple) and isinstance(bounds[0], tuple) \
+            else ((v, bounds) for v in (value if isinstance(value, tuple) else (value,)))
+        for v, (lo, hi) in pairs:
+            if not lo <= v <= hi:      # NaN fails too
+                raise ValueError(f'{what} parameter {name} = {value!r} is outside the plausible '
+                                 f'range [{lo:g}, {hi:g}]')
 
 
 def reject_unknown_fields(cls, values: dict, what: str) -> None:

@@ -6,7 +6,6 @@ weights are read as numpy arrays, which is all streaming inference needs); the t
 built on first use of :attr:`LSTMModel.module` (training, end-to-end fine-tuning).
 """
 import json
-import math
 import os
 import subprocess
 from dataclasses import dataclass
@@ -24,6 +23,13 @@ MODELS_DIR = Path(__file__).resolve().parents[2] / 'models'
 VAR_SCALES = ('seen_subject', 'new_subject')
 REQUIRED_KEYS = ('format', 'input_case', 'rate_hz', 'features', 'outputs', 'architecture',
                  'body_mass', 'training')
+#: What a sidecar may say: the LSTM's step rate [Hz] (the node takes up to 1000 Hz input; a
+#: faster model would step many times per sample), its cohort's mean mass [kg], the variance
+#: factors [1] and the normalization's means and standard deviations (finite, |value| at most).
+RATE_HZ = (1.0, 1000.0)
+TRAINING_MASS_KG = (20.0, 300.0)
+VAR_SCALE = (1e-6, 1e6)
+NORMALIZATION_MAX = 1e6
 
 
 class ModelError(ValueError):
@@ -137,8 +143,9 @@ def _check_normalization(d, names, what):
         raise ValueError(f'{what} normalization must list exactly {names}')
     for n in names:
         mu, sd = d[n]
-        if not (math.isfinite(mu) and math.isfinite(sd) and sd > 0):
-            raise ValueError(f'{what} normalization of {n!r} is not finite with std > 0')
+        if not (abs(mu) <= NORMALIZATION_MAX and 0 < sd <= NORMALIZATION_MAX):
+            raise ValueError(f'{what} normalization of {n!r} is not finite with 0 < std and '
+                             f'|mean|, std <= {NORMALIZATION_MAX:g}')
 
 
 def _check_meta(meta: dict):
@@ -160,15 +167,25 @@ def _check_meta(meta: dict):
     _check_normalization(o['normalization'], o['names'], 'output')
     for kind in VAR_SCALES:
         scale = o['var_scale'][kind]
-        if set(scale) != set(OUTPUTS) or not all(v > 0 for v in scale.values()):
-            raise ValueError(f'outputs.var_scale.{kind} must give a positive factor per output')
+        if set(scale) != set(OUTPUTS) or not all(_within(v, VAR_SCALE) for v in scale.values()):
+            raise ValueError(f'outputs.var_scale.{kind} must give a factor in '
+                             f'[{VAR_SCALE[0]:g}, {VAR_SCALE[1]:g}] per output')
     if a.get('n_inputs') != len(f['names']) or a.get('n_outputs') != len(OUTPUTS):
         raise ValueError(f'architecture {a} does not fit {len(f["names"])} features, '
                          f'{len(OUTPUTS)} outputs')
-    if not float(meta['rate_hz']) > 0:
-        raise ValueError('rate_hz must be > 0')
-    if not float(meta['body_mass']['training_mean_kg']) > 0:
-        raise ValueError('body_mass.training_mean_kg must be > 0')
+    if not _within(meta['rate_hz'], RATE_HZ):
+        raise ValueError(f'rate_hz = {meta["rate_hz"]!r} is not in [{RATE_HZ[0]:g}, '
+                         f'{RATE_HZ[1]:g}] Hz')
+    mass = meta['body_mass']['training_mean_kg']
+    if not _within(mass, TRAINING_MASS_KG):
+        raise ValueError(f'body_mass.training_mean_kg = {mass!r} is not in '
+                         f'[{TRAINING_MASS_KG[0]:g}, {TRAINING_MASS_KG[1]:g}] kg')
+
+
+def _within(value, bounds) -> bool:
+    """``value`` is a number (not a bool) in [lo, hi] (NaN is not)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+        bounds[0] <= value <= bounds[1]
 
 
 def load_model(path) -> LSTMModel:
