@@ -193,7 +193,7 @@ def test_replay_file_and_parameter_errors_are_one_line_with_exit_code_1(files, n
 
 BAG_ERRORS = {   # input (a key of the files fixture) -> text the one error line must hold
     'db3_cut': 'cut.db3: corrupt bag', 'folder_cut': 'folder_cut: corrupt bag',
-    'folder_empty': 'folder_without_storage: corrupt bag',
+    'folder_empty': 'folder_without_storage: metadata.yaml names sqlite.db3, which does not exist',
 }
 
 

@@ -23,6 +23,7 @@ offset.
 import json
 import shutil
 import warnings
+from collections import namedtuple
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional
@@ -33,7 +34,7 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StorageP
 
 from ankle_estimator import contract as c
 from ankle_estimator.interface import Measurement, one_line
-from ankle_estimator.io.messages import TYPESTORE, DecodeError, decode, trial_rows
+from ankle_estimator.io.messages import TYPESTORE, DecodeError, decodable, decode, trial_rows
 
 #: Stamp of the first sample of a written bag [ns since the epoch] (2023-11-14T22:13:20Z), so
 #: that bags are reproducible and carry plausible wall-clock stamps.
@@ -271,6 +272,7 @@ class BagData:
     ignored_topics: list = field(default_factory=list)   # other topics in the bag
     custom_data: dict = field(default_factory=dict)      # metadata.yaml custom_data (folders)
     truncated: bool = False                              # read only up to a break in the file
+    undecodable: dict = field(default_factory=dict)      # topic -> messages skipped (garbage)
 
     def get(self, topic: str) -> Optional[Series]:
         return self.topics.get(topic)
@@ -310,15 +312,41 @@ def _bag_kind(path: Path) -> str:
     raise BagError(f'{path}: not a bag (neither a rosbag2 folder, an MCAP nor a sqlite3 file)')
 
 
-def _storage_files(path: Path, kind: str) -> list:
-    if kind != 'folder':
-        return [path]
+def _metadata(path: Path) -> dict:
+    """``rosbag2_bagfile_information`` of the folder ``path``'s metadata.yaml."""
     import yaml
     try:
         meta = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-        return [path / Path(p).name for p in meta['relative_file_paths']]
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        if not isinstance(meta, dict):
+            raise TypeError('not a mapping')
+        return meta
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise BagError(f'{path / "metadata.yaml"}: unreadable metadata ({one_line(err)})') from None
+
+
+def _storage_files(path: Path, kind: str) -> list:
+    if kind != 'folder':
+        return [path]
+    try:
+        return [path / Path(p).name for p in _metadata(path)['relative_file_paths']]
+    except (KeyError, TypeError) as err:
         raise BagError(f'{path / "metadata.yaml"}: unreadable metadata ({err})') from None
+
+
+def _file_counts(path: Path, kind: str) -> dict:
+    """File name -> (message count, end log time [ns]) as the folder's metadata.yaml lists
+    them (rosbag2 writes both per file), for telling what a damaged file lost."""
+    if kind != 'folder':
+        return {}
+    out = {}
+    for f in _metadata(path).get('files') or ():
+        try:
+            end = (int(f['starting_time']['nanoseconds_since_epoch'])
+                   + int(f['duration']['nanoseconds']))
+            out[Path(f['path']).name] = (int(f['message_count']), end)
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
 
 
 def read_sensor_bag(path, namespace: str = '', truth: bool = True) -> BagData:
@@ -326,46 +354,74 @@ def read_sensor_bag(path, namespace: str = '', truth: bool = True) -> BagData:
 
     ``namespace`` selects contract topics under it (``/ns/imu``); ``truth=False`` skips the
     ground-truth topics. Raises :class:`BagError` when the path is missing, is not a bag, is
-    empty or corrupt, or holds no contract topic.
+    empty or corrupt, or holds no contract topic. What is read only in part (a truncated or
+    corrupt file of the bag, a file its metadata names that is missing, a message that does not
+    decode, a connection of another type on a contract topic) gives a :class:`BagWarning`
+    saying what was lost; the rest is read.
     """
     path = Path(path)
     kind = _bag_kind(path)
     wanted = {topic_name(t, namespace): t
               for t in c.SENSOR_TOPICS + (c.TRUTH_TOPICS if truth else ())}
+    files = _storage_files(path, kind)
+    present = [f for f in files if f.is_file()]
     try:
+        if len(present) < len(files):
+            raise FileNotFoundError('a storage file is missing')
         raw, ignored, custom = _read_with_rosbags(path, wanted)
         truncated = False
     except BagError:
         raise
     except Exception as err:   # noqa: BLE001 - whatever a damaged file makes the reader raise
-        files = _storage_files(path, kind)
+        _missing_files(path, files, present, _file_counts(path, kind))
         if kind == 'sqlite3' or not all(f.suffix == '.mcap' for f in files):
             raise BagError(f'{path}: corrupt bag ({one_line(err)})') from None
-        raw, ignored, truncated = _read_mcap_stream(files, wanted, err)
-        custom = {}
+        raw, ignored, truncated = _read_mcap_stream(path, present, wanted, _file_counts(path, kind))
+        truncated = truncated or len(present) < len(files)
+        custom = dict(_metadata(path).get('custom_data') or {}) if kind == 'folder' else {}
     if not any(msgs for msgs, _ in raw.values()):
         found = ', '.join(sorted(ignored)) or 'no messages'
         raise BagError(f'{path}: no contract topic {sorted(wanted)} in the bag ({found})')
+    undecodable = _drop_undecodable(path, raw)
+    if not any(msgs for msgs, _ in raw.values()):
+        raise BagError(f'{path}: no decodable contract message in the bag')
     try:
         topics = _series(raw)
     except DecodeError as err:
         raise BagError(f'{path}: {err}') from None
-    return BagData(str(path), topics, sorted(ignored), custom, truncated)
+    return BagData(str(path), topics, sorted(ignored), custom, truncated, undecodable)
+
+
+def _missing_files(path: Path, files: list, present: list, counts: dict) -> None:
+    """BagError if none of the storage ``files`` that metadata.yaml names exists, a BagWarning
+    per missing one otherwise (its messages are lost, the others are read)."""
+    missing = [f.name for f in files if f not in present]
+    if not missing:
+        return
+    if not present:
+        stray = sorted(p.name for p in path.glob('*.mcap')) + sorted(p.name for p in path.glob('*.db3'))
+        hint = f'; the folder has {", ".join(stray)} (renamed? read it directly)' if stray else ''
+        raise BagError(f'{path}: metadata.yaml names {", ".join(missing)}, which does not '
+                       f'exist{hint}')
+    for name in missing:
+        lost = f'its {counts[name][0]} messages' if name in counts else 'its messages'
+        warnings.warn(f'{path}: {name}, a part of the bag that metadata.yaml names, is missing: '
+                      f'{lost} are lost, the other parts are read', BagWarning, stacklevel=3)
 
 
 def _read_with_rosbags(path: Path, wanted: dict):
     raw = {}
     with Reader(path) as reader:
-        conns, ignored = [], set()
+        conns, ignored, other_type = [], set(), []
         for conn in reader.connections:
             if conn.topic not in wanted:
                 ignored.add(conn.topic)
-                continue
-            expected = c.TOPIC_TYPES[wanted[conn.topic]]
-            if conn.msgtype != expected:
-                raise BagError(f'{path}: topic {conn.topic} has type {conn.msgtype}, '
-                               f'the contract says {expected}')
-            conns.append(conn)
+            elif conn.msgtype == c.TOPIC_TYPES[wanted[conn.topic]]:
+                conns.append(conn)
+            else:
+                other_type.append(conn)
+        _check_other_types(path, other_type, {conn.topic for conn in conns},
+                           lambda conn: conn.msgcount)
         for conn, log_ns, data in reader.messages(conns):
             msgs, logs = raw.setdefault(wanted[conn.topic], ([], []))
             msgs.append(data)
@@ -374,16 +430,33 @@ def _read_with_rosbags(path: Path, wanted: dict):
     return raw, ignored, custom
 
 
-def _read_mcap_stream(files: list, wanted: dict, cause: Exception):
-    """Read MCAP files record by record up to where they break (truncated or corrupt).
+def _check_other_types(path: Path, other: list, good_topics: set, count) -> None:
+    """Connections on a contract topic with another type than the contract's: ignored with a
+    BagWarning when the topic also has a connection of the right type, else BagError."""
+    for conn in other:
+        expected = c.TOPIC_TYPES.get(next((t for t in c.TOPIC_TYPES if conn.topic.endswith(t)),
+                                          ''), '?')
+        if conn.topic not in good_topics:
+            raise BagError(f'{path}: topic {conn.topic} has type {conn.msgtype}, '
+                           f'the contract says {expected}')
+        warnings.warn(f'{path}: topic {conn.topic} also has a connection of type {conn.msgtype} '
+                      f'({count(conn)} messages), ignored: the contract says {expected}',
+                      BagWarning, stacklevel=4)
+
+
+def _read_mcap_stream(path: Path, files: list, wanted: dict, counts: dict):
+    """Read MCAP files record by record, each up to where it breaks (truncated or corrupt),
+    with a BagWarning per broken file saying how much of it was read and what was lost
+    (``counts``: its message count and end time from metadata.yaml, where known).
 
     Returns ``(raw, ignored topics, whether a file broke off)``."""
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
 
-    raw, ignored, broke = {}, set(), False
-    schemas, channels = {}, {}
+    raw, ignored, broke, problems, lost = {}, set(), False, [], []
+    schemas, channels, other_type = {}, {}, {}
     for file in files:
+        read, last_ns = 0, None
         with open(file, 'rb') as stream:
             try:
                 for record in StreamReader(stream).records:
@@ -394,22 +467,57 @@ def _read_mcap_stream(files: list, wanted: dict, cause: Exception):
                         if record.topic not in wanted:
                             ignored.add(record.topic)
                     elif isinstance(record, Message):
+                        read, last_ns = read + 1, record.log_time
                         topic, msgtype = channels.get(record.channel_id, ('', ''))
-                        if topic in wanted and msgtype == c.TOPIC_TYPES[wanted[topic]]:
+                        if topic not in wanted:
+                            continue
+                        if msgtype == c.TOPIC_TYPES[wanted[topic]]:
                             msgs, logs = raw.setdefault(wanted[topic], ([], []))
                             msgs.append(record.data)
                             logs.append(record.log_time)
+                        else:
+                            other_type[(topic, msgtype)] = other_type.get((topic, msgtype), 0) + 1
             except Exception as err:   # noqa: BLE001 - any break ends the readable part
-                count = sum(len(m) for m, _ in raw.values())
-                if not count:
-                    raise BagError(f'{file}: corrupt or truncated MCAP with no readable contract '
-                                   f'message ({one_line(cause)})') from None
-                warnings.warn(f'{file}: truncated or corrupt MCAP ({one_line(err)}); read the '
-                              f'{count} contract messages before the break', BagWarning,
-                              stacklevel=3)
                 broke = True
-                break
+                problems.append(f'{file}: {one_line(err)}')
+                lost.append(_lost(file, read, last_ns, counts.get(file.name), err))
+    if not any(msgs for msgs, _ in raw.values()) and problems:
+        raise BagError(f'{path}: corrupt or truncated MCAP with no readable contract message '
+                       f'in any of its {len(files)} file(s) ({"; ".join(problems)})')
+    for text in lost:
+        warnings.warn(text, BagWarning, stacklevel=3)
+    Conn = namedtuple('Conn', 'topic msgtype msgcount')
+    _check_other_types(path, [Conn(t, m, n) for (t, m), n in other_type.items()],
+                       {t for t in wanted if wanted[t] in raw}, lambda conn: conn.msgcount)
     return raw, ignored, broke
+
+
+def _lost(file: Path, read: int, last_ns, listed, err) -> str:
+    """One line: how much of the broken MCAP ``file`` was read, and what was lost."""
+    text = f'{file}: truncated or corrupt MCAP ({one_line(err)}); read its first {read} messages'
+    if listed is None:
+        return text + ', the rest of this file is lost'
+    total, end_ns = listed
+    if last_ns is None:
+        return text + f' of {total}: all of them lost'
+    return text + (f' of {total}: {total - read} lost, the last '
+                   f'{max(end_ns - last_ns, 0) * 1e-9:.2f} s of this file')
+
+
+def _drop_undecodable(path: Path, raw: dict) -> dict:
+    """Remove the messages of ``raw`` that do not deserialize (as the node skips them), with a
+    BagWarning per topic; returns topic -> how many were skipped."""
+    skipped = {}
+    for topic, (msgs, logs) in raw.items():
+        good, problems = decodable(topic, msgs)
+        if not problems:
+            continue
+        raw[topic] = ([msgs[i] for i in good.tolist()], [logs[i] for i in good.tolist()])
+        skipped[topic] = len(problems)
+        warnings.warn(f'{path}: {topic}: skipped {len(problems)} of {len(msgs)} messages that do '
+                      f'not decode as {c.TOPIC_TYPES[topic]} (first: message {problems[0]})',
+                      BagWarning, stacklevel=3)
+    return skipped
 
 
 def _series(raw: dict) -> dict:

@@ -139,8 +139,14 @@ class FixedLayout:
         """Whether every row of an ``(n, size)`` uint8 array has this layout's structural bytes."""
         if rows.ndim != 2 or rows.shape[1] != self.size:
             return False
-        return all((rows[:, off:off + len(data)] == np.frombuffer(data, np.uint8)).all()
-                   for off, data in self.structure)
+        return bool(self.matching(rows).all())
+
+    def matching(self, rows: np.ndarray) -> np.ndarray:
+        """Per row of an ``(n, size)`` uint8 array: whether it has this layout's structural bytes."""
+        ok = np.ones(len(rows), bool)
+        for off, data in self.structure:
+            ok &= (rows[:, off:off + len(data)] == np.frombuffer(data, np.uint8)).all(axis=1)
+        return ok
 
     def unpack(self, rows: np.ndarray, path: str) -> np.ndarray:
         """Values of leaf ``path`` in every row: ``(n,)`` for a scalar, ``(n, count)`` for an array."""

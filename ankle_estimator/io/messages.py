@@ -191,6 +191,51 @@ def _get(msg, path: str):
     return msg
 
 
+def decodable(topic: str, raw: list) -> tuple:
+    """``(good, problems)``: the indices (int array) of the messages of ``raw`` that deserialize
+    as ``topic``'s type, and one line per message that does not (garbage or empty bytes, a cut
+    message, an absurd sequence length, a string that is not UTF-8), ``'#index: reason'``.
+
+    Messages with the structure of the first good one are accepted as a whole (vectorized);
+    only the others are deserialized one by one."""
+    msgtype = c.TOPIC_TYPES[topic]
+    ok = np.zeros(len(raw), bool)
+    problems = {}
+    template = None
+    for i, m in enumerate(raw):
+        template = _deserialize(m, msgtype)
+        if not isinstance(template, str):
+            ok[i] = True
+            break
+        problems[i] = template
+        template = None
+    if template is not None:
+        try:
+            layout = FixedLayout(TYPESTORE, msgtype, template)
+        except LayoutError:
+            layout = None
+        if layout is not None:
+            same = np.flatnonzero([len(m) == layout.size for m in raw])
+            if len(same):
+                ok[same[layout.matching(rows_of([raw[i] for i in same], layout.size))]] = True
+        for i in np.flatnonzero(~ok).tolist():
+            if i not in problems:
+                result = _deserialize(raw[i], msgtype)
+                if isinstance(result, str):
+                    problems[i] = result
+                else:
+                    ok[i] = True
+    return np.flatnonzero(ok), [f'#{i}: {why}' for i, why in sorted(problems.items())]
+
+
+def _deserialize(data, msgtype: str):
+    """The message, or a one-line reason why ``data`` is not one."""
+    try:
+        return TYPESTORE.deserialize_cdr(bytes(data), msgtype)
+    except Exception as err:   # noqa: BLE001 - rosbags raises SerdeError, struct/Unicode errors
+        return ' '.join(f'{type(err).__name__}: {err}'.split())
+
+
 def decode(topic: str, raw: list) -> dict:
     """Numpy columns (per :data:`FIELDS`, plus ``stamp_ns`` except for /emg) of raw CDR messages.
 
