@@ -52,6 +52,8 @@ from ankle_estimator.contract import CASE_SENSORS, EMG_MUSCLES, GRF_FRAME, IMU_F
 from ankle_estimator.interface import Measurement
 
 SENSORS = ('grf', 'knee', 'emg')
+#: The state of a sensor whose messages arrive while no IMU sample was accepted yet.
+NOT_FUSED = 'not fused (no IMU sample accepted)'
 QUEUE_LENGTH = 32          # values kept per sensor while waiting for their IMU sample
 
 
@@ -271,8 +273,12 @@ class MeasurementAssembler:
         return channel is not None and channel.timed_out
 
     def report(self) -> Dict[str, Dict[str, object]]:
-        """Per sensor: state ('ok' | 'timed out' | 'never received' | 'disabled') and counters."""
-        out = {'imu': {'state': 'ok' if self.imu_accepted else 'never received',
+        """Per sensor: state ('ok' | 'timed out' | 'never received' | 'disabled' | 'all rejected:
+        <reason>' | NOT_FUSED, the latter for the other sensors while no IMU sample was
+        accepted) and counters."""
+        imu_state = ('ok' if self.imu_accepted else _rejected_state(self.imu_received,
+                                                                    self.last_reason['imu']))
+        out = {'imu': {'state': imu_state,
                        'received': self.imu_received, 'accepted': self.imu_accepted,
                        'rejected': self.rejected['imu'],
                        'last_reason': self.last_reason['imu']}}
@@ -281,7 +287,9 @@ class MeasurementAssembler:
             if ch is None:
                 out[name] = {'state': 'disabled'}
                 continue
-            state = ('never received' if ch.accepted == 0
+            state = ('never received' if ch.received == 0
+                     else NOT_FUSED if self.imu_accepted == 0
+                     else _rejected_state(ch.received, self.last_reason[name]) if ch.accepted == 0
                      else 'timed out' if ch.timed_out else 'ok')
             out[name] = {'state': state, 'received': ch.received, 'accepted': ch.accepted,
                          'rejected': self.rejected[name], 'used': ch.used,
@@ -349,9 +357,52 @@ def report_rates(report: dict, estimates: int, previous: dict, elapsed_s: float)
     return {s: (counts[s] - previous.get(s, 0)) / elapsed_s for s in counts}, counts
 
 
+def _rejected_state(received: int, reason: str) -> str:
+    return f'all {received} rejected: {reason}' if received else 'never received'
+
+
 def report_problems(report: dict) -> list:
-    """'<sensor> <state>' for each enabled sensor besides the IMU that is not ok."""
-    return [f'{s} {report[s]["state"]}' for s in SENSORS if report[s]['state'] not in ('ok', 'disabled')]
+    """'<sensor> <state>' for each enabled sensor that is not ok (the IMU only when it is all
+    rejected: its silence is the caller's to judge; the others not while they wait for an IMU
+    sample)."""
+    imu = report['imu']['state']
+    return ([f'imu {imu}'] if imu.startswith('all ') else []) + [
+        f'{s} {report[s]["state"]}' + _last_rejected(report[s]) for s in SENSORS
+        if report[s]['state'] not in ('ok', 'disabled', NOT_FUSED)]
+
+
+def _last_rejected(r: dict) -> str:
+    """' (last rejected: why)' for a timed-out sensor that had rejected messages, else ''."""
+    return f' (last rejected: {r["last_reason"]})' if r['state'] == 'timed out' and \
+        r.get('rejected') else ''
+
+
+def output_problems(report: dict, estimates: int, nonfinite: int, errors: int, previous: dict,
+                    last_error: str = '') -> Tuple[list, dict]:
+    """(problems, counts): why the estimator's output is not what its input allows since the
+    ``previous`` counts (one diagnostics period), from a :meth:`MeasurementAssembler.report` and
+    the ``estimates`` published, ``nonfinite`` estimates and estimator ``errors`` so far: no
+    estimate while IMU messages arrive (with the cause: the IMU all rejected, non-finite output,
+    estimator errors), and non-finite estimates. Each is an error; [] when all is well. Keep
+    the counts for the next call."""
+    counts = {'imu': report['imu']['received'], 'imu_accepted': report['imu']['accepted'],
+              'estimates': estimates, 'nonfinite': nonfinite, 'errors': errors}
+    delta = {k: v - previous.get(k, 0) for k, v in counts.items()}
+    out = []
+    if delta['imu'] > 0 and delta['estimates'] == 0:
+        if delta['imu_accepted'] == 0:
+            cause = f'all rejected (last: {report["imu"]["last_reason"] or "?"})'
+        elif delta['nonfinite']:
+            cause = (f'the estimator output was not finite {delta["nonfinite"]} times (a setting '
+                     'or calibration that breaks it?)')
+        elif delta['errors']:
+            cause = f'{delta["errors"]} estimator errors (last: {last_error})'
+        else:
+            cause = 'no IMU sample was estimated'
+        out.append(f'no estimate from {delta["imu"]} IMU messages: {cause}')
+    elif delta['nonfinite']:
+        out.append(f'{delta["nonfinite"]} non-finite estimates (not published, estimator reset)')
+    return out, counts
 
 
 def sensor_statuses(name: str, report: dict, rates: dict, imu_timed_out: bool = False) -> list:
@@ -363,7 +414,7 @@ def sensor_statuses(name: str, report: dict, rates: dict, imu_timed_out: bool = 
         values = dict(report[sensor])
         state = values.pop('state')
         if sensor == 'imu' and imu_timed_out:
-            state = 'timed out'
+            state = 'timed out' if state == 'ok' else f'timed out; {state}'
         values['rate_hz'] = rates.get(sensor, 0.0)
         level = 'ok' if state in ('ok', 'disabled') else ('error' if sensor == 'imu' else 'warn')
         if values.get('rejected') and level == 'ok':

@@ -16,12 +16,12 @@ exception out: an unexpected one is logged once per kind, counted, the estimator
 sample skipped; a non-finite estimate is never published (the estimator is reset instead).
 """
 import functools
-import math
 import sys
 import time
 from typing import Dict, Optional, Tuple
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import yaml
@@ -41,8 +41,9 @@ from ankle_estimator.ros.runtime import init_ros, make_executor
 from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
-from ankle_estimator.core.sync import MeasurementAssembler, report_problems, report_rates, sensor_statuses
-from ankle_estimator.nodes.timing import DurationStats
+from ankle_estimator.core.sync import (MeasurementAssembler, output_problems, report_problems,
+                                       report_rates, sensor_statuses)
+from ankle_estimator.nodes.timing import DurationStats, PeriodicThread
 
 NODE_NAME = 'hybrid_node'
 USAGE = """\
@@ -97,7 +98,6 @@ class HybridNode(Node):
         self._pending = None              # IMU sample (read_imu) waiting for the sensors due
         self._pending_stamp = 0.0
         self._pending_arrival = 0.0
-        self._last_estimate = None
         self._last_knee = None
         self._markers_at = 0              # estimates published when the markers last were
         self._last_imu_arrival = None     # time.monotonic() [s]
@@ -109,8 +109,12 @@ class HybridNode(Node):
         self._last_error = ''
         self._step_stats, self._step_cpu_stats = DurationStats(), DurationStats()
         self._proc_stats, self._lat_stats = DurationStats(), DurationStats()
-        self._last_diagnostics = -math.inf
+        self._latest = (None, None, 0, 0)   # (estimate, knee, stamp sec, nanosec) of the newest
         self._rate_counts = {}
+        self._output_counts = {}
+        self._accept_counts = {}          # sensor -> (received, accepted, rejected) last period
+        self._rejecting = set()           # sensors all of whose messages were rejected then
+        self._namesakes = 1               # nodes with this node's name (itself included)
         self._rate_time = time.monotonic()
         # --- inputs, only the sensors the input case uses
         self.create_subscription(Imu, TOPICS['imu'], self._on_imu, SENSOR_QOS, raw=True)
@@ -120,12 +124,18 @@ class HybridNode(Node):
                                      raw=True)
         self._wait_timer = self.create_timer(max(cfg.max_wait_s, 1e-6), self._on_wait_timeout)
         self._wait_timer.cancel()
-        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics)
+        # /diagnostics and the markers on threads of their own: under load rclpy's
+        # EventsExecutor skips the periods of timers (issue 17), these keep theirs
+        self._periodic = [PeriodicThread(cfg.diagnostics_period_s, self._publish_diagnostics,
+                                         'diagnostics', self.context.ok)]
         if cfg.publish_markers:
             self._markers = LegMarkers(cfg.marker_frame_id,
                                        LegGeometry.from_height(cfg.body_height_m))
             self._pub_markers = self.create_publisher(MarkerArray, 'ankle/markers', 5)
-            self.create_timer(1.0 / cfg.marker_rate_hz, self._publish_markers)
+            self._periodic.append(PeriodicThread(1.0 / cfg.marker_rate_hz, self._publish_markers,
+                                                 'markers', self.context.ok))
+        for thread in self._periodic:
+            thread.start()
         self.get_logger().info(
             f'estimator {self._estimator.name}, input case {cfg.input_case} '
             f'(sensors imu, {", ".join(cfg.sync.enabled)}); '
@@ -176,6 +186,9 @@ class HybridNode(Node):
         self._feed(sensor, stamp, values, frame)
 
     def _on_wait_timeout(self):
+        if self._last_imu_arrival is not None and \
+                time.monotonic() - self._last_imu_arrival < 0.5 * self.config.max_wait_s:
+            return     # an early call: the EventsExecutor can dispatch a timer twice in a row
         self._wait_timer.cancel()
         if self._pending is not None:
             try:
@@ -229,14 +242,19 @@ class HybridNode(Node):
         self._pub_cov.publish(out.covariance)
         self._pub_joint.publish(out.joint)
         self._pub_wrench.publish(out.wrench)
+        self._latest = (est, self._last_knee, sec, nanosec)   # one object: read by the markers
         self._published += 1
-        self._last_estimate = est
         t3 = time.perf_counter_ns()
         self._step_stats.record_ns(t2 - t1)
         self._step_cpu_stats.record_ns(c2 - c1)
         self._proc_stats.record_ns(t3 - t0)
         if not self._sim_time:
             self._lat_stats.record_ns(max(time.time_ns() - (sec * 1_000_000_000 + nanosec), 0))
+
+    def destroy_node(self):
+        for thread in getattr(self, '_periodic', ()):
+            thread.stop()
+        super().destroy_node()
 
     def warn_unmatched_params_files(self, params_files: Dict[str, dict]) -> None:
         """Warn about a ``--params-file`` ({path: its content}) with no section for this node
@@ -264,20 +282,17 @@ class HybridNode(Node):
     # ------------------------------------------------------------------ outputs at lower rates
     def _publish_markers(self):
         """The leg drawing of the latest estimate, if there is a new one since the last."""
-        if self._published == self._markers_at:
+        published, (est, knee, sec, nanosec) = self._published, self._latest
+        if published == self._markers_at:
             return
-        self._markers_at = self._published
+        self._markers_at = published
         try:
-            self._pub_markers.publish(self._markers.update(
-                self._last_estimate, self._last_knee, self._out.joint.header.stamp))
+            self._pub_markers.publish(self._markers.update(est, knee, Time(sec=sec,
+                                                                           nanosec=nanosec)))
         except Exception as exc:   # noqa: BLE001
             self._failed('markers', exc)
 
     def _publish_diagnostics(self):
-        now = time.monotonic()
-        if now - self._last_diagnostics < 0.5 * self.config.diagnostics_period_s:
-            return                 # a timer that fires in a burst after a stall
-        self._last_diagnostics = now
         try:
             self._pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
                                                     self._diagnostic_statuses(), self.get_name()))
@@ -312,12 +327,52 @@ class HybridNode(Node):
         if imu_silent:
             problems.append('no IMU' if self._last_imu_arrival is None
                             else f'IMU silent for {now - self._last_imu_arrival:.2f} s')
-        problems += report_problems(report)
+        self._log_rejections(report)
+        problems += self._name_clash()
+        output, self._output_counts = output_problems(report, self._published, self._nonfinite,
+                                                      self._errors, self._output_counts,
+                                                      self._last_error)
+        problems += output + report_problems(report)
         if self._errors:
             problems.append(f'{self._errors} callback errors')
-        level = 'error' if imu_silent else ('warn' if problems else 'ok')
+        level = 'error' if imu_silent or output else ('warn' if problems else 'ok')
         return [(f'{name}: estimator', level, '; '.join(problems) or 'ok', values)] + sensor_statuses(
             name, report, rates, imu_timed_out=imu_silent and self._last_imu_arrival is not None)
+
+
+    def _log_rejections(self, report: dict) -> None:
+        """Log a sensor all of whose messages of the last period were rejected (e.g. a frame_id
+        other than the required one), once until they are accepted again."""
+        for sensor, r in report.items():
+            counts = (r.get('received', 0), r.get('accepted', 0), r.get('rejected', 0))
+            before = self._accept_counts.get(sensor, (0, 0, 0))
+            self._accept_counts[sensor] = counts
+            if counts[0] == before[0]:
+                continue
+            topic = self.resolve_topic_name(TOPICS[sensor])
+            if counts[1] == before[1] and counts[2] > before[2]:
+                if sensor not in self._rejecting:
+                    self._rejecting.add(sensor)
+                    self.get_logger().warning(
+                        f'{topic}: all {counts[0] - before[0]} messages since the last diagnostics '
+                        f'rejected: {r["last_reason"]}')
+            elif counts[1] > before[1] and sensor in self._rejecting:
+                self._rejecting.discard(sensor)
+                self.get_logger().info(f'{topic}: messages accepted again')
+
+    def _name_clash(self) -> list:
+        """['N nodes named ...'] while other nodes have this node's name and namespace (each
+        estimate then comes N times), logged when that changes; [] otherwise."""
+        try:
+            n = self.get_node_names_and_namespaces().count((self.get_name(), self.get_namespace()))
+        except Exception:   # noqa: BLE001 -- a graph query during shutdown
+            return []
+        if n > 1 and n != self._namesakes:
+            self.get_logger().warning(
+                f'{n} nodes are named {self.get_fully_qualified_name()}: every estimate is '
+                'published once by each; give each its own name (-r __node:=NAME)')
+        self._namesakes = n
+        return [f'{n} nodes named {self.get_fully_qualified_name()}'] if n > 1 else []
 
 
 def read_params_files(args) -> Tuple[Dict[str, dict], Optional[str]]:

@@ -1,11 +1,19 @@
-"""Cheap per-sample duration statistics for real-time diagnostics (no ROS).
+"""Cheap per-sample duration statistics for real-time diagnostics, and a periodic thread (no ROS).
 
 :class:`DurationStats` stores each duration of the current window in a preallocated array (one
 item assignment per sample); :meth:`~DurationStats.roll` summarizes the window and folds it into
 a run-long histogram of 1 microsecond bins (longer durations land in the last bin; the exact
-maximum is kept), so both the window's and the whole run's percentiles are available.
+maximum is kept), so both the window's and the whole run's percentiles are available. Recording
+and rolling may happen on different threads.
+
+:class:`PeriodicThread` calls a function on its own thread every period of the monotonic clock:
+hybrid_node's /diagnostics and markers, which must keep their period whatever the executor's
+queue holds (rclpy's EventsExecutor delays and skips its timers while it works through a burst
+of messages, issue 17).
 """
-from typing import Dict
+import threading
+import time
+from typing import Callable, Dict
 
 import numpy as np
 
@@ -17,9 +25,14 @@ class DurationStats:
         self._total = np.zeros(max_us + 1, dtype=np.int64)
         self._total_max_us = 0.0
         self._window_max_us = 0.0
+        self._lock = threading.Lock()
 
     def record_ns(self, ns: int) -> None:
         """Add one duration [ns] (beyond the window's capacity only the maximum is kept)."""
+        with self._lock:
+            self._record(ns)
+
+    def _record(self, ns: int) -> None:
         if self._n < len(self._window):
             self._window[self._n] = ns // 1000
             self._n += 1
@@ -29,6 +42,10 @@ class DurationStats:
     def roll(self, prefix: str) -> Dict[str, float]:
         """Summaries of the window (``prefix_p50_us``, ``_p99_us``, ``_max_us``, ``_count``) and
         of the whole run (``prefix_total_...``); then start a new window."""
+        with self._lock:
+            return self._roll(prefix)
+
+    def _roll(self, prefix: str) -> Dict[str, float]:
         w = np.minimum(self._window[:self._n], len(self._total) - 1)
         self._total += np.bincount(w, minlength=len(self._total))
         self._total_max_us = max(self._total_max_us, self._window_max_us)
@@ -50,3 +67,32 @@ def _percentile(counts: np.ndarray, q: float) -> float:
     if n == 0:
         return float('nan')
     return float(np.searchsorted(np.cumsum(counts), q * n))
+
+
+class PeriodicThread:
+    """Calls ``callback()`` every ``period_s`` seconds (monotonic clock) on a daemon thread from
+    :meth:`start` until :meth:`stop` or until ``keep_going()`` is False; a call that overran
+    the next period(s) skips them (no burst of catch-up calls). ``callback`` must not raise."""
+
+    def __init__(self, period_s: float, callback: Callable[[], None], name: str,
+                 keep_going: Callable[[], bool] = lambda: True):
+        self.period_s, self._callback, self._keep_going = period_s, callback, keep_going
+        self._stopped = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stopped.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join()
+
+    def _run(self) -> None:
+        due = time.monotonic() + self.period_s
+        while not self._stopped.wait(max(due - time.monotonic(), 0.0)) and self._keep_going():
+            self._callback()
+            due += self.period_s
+            now = time.monotonic()
+            if due <= now:
+                due = now + self.period_s - (now - due) % self.period_s

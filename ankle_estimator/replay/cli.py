@@ -61,9 +61,11 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     cal = calibration_from_bag(calibration, config, namespace) if walk else None
     est = build_estimator(config, cal)
     result = replay_bagdata(bag, est, config, progress=progress)
+    result.counters['undecodable_messages'] = sum(bag.undecodable.values())
+    for line in result.rejections():
+        print(f'{PROG}: warning: {in_path}: {line}', file=sys.stderr)
     if not len(result.series):
-        raise ReplayError(f'{in_path}: the estimator produced no estimate '
-                          f'({result.counters["samples_skipped"]} IMU samples rejected)')
+        raise ReplayError(f'{in_path}: {result.no_estimate_reason()}')
     try:
         write_estimate_bag(out_path, result.series, result.diagnostics, TYPESTORE, PROG, namespace)
     except BagError as err:
@@ -120,8 +122,13 @@ def main(argv=None) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     n = result.counters
+    undecodable = (f', {n["undecodable_messages"]} undecodable messages skipped'
+                   if n['undecodable_messages'] else '')
+    rejected = sum(r.get('rejected', 0) for s, r in result.report.items() if s != 'imu')
+    others = f', {rejected} other sensor messages rejected' if rejected else ''
     print(f'{PROG}: wrote {args.output}: {n["estimates_published"]} estimates, '
-          f'{n["samples_skipped"]} IMU samples skipped, {n["filter_resets"]} resets')
+          f'{n["samples_skipped"]} IMU samples skipped{others}{undecodable}, '
+          f'{n["filter_resets"]} resets')
     return 0
 
 

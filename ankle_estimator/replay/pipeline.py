@@ -28,8 +28,8 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core.factory import make_estimator
-from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, report_problems, report_rates,
-                                       sensor_statuses)
+from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, output_problems,
+                                       report_problems, report_rates, sensor_statuses)
 from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
                                        one_line)
 from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor_bag
@@ -55,6 +55,20 @@ class ReplayResult:
     imu_index: np.ndarray       # row of bag.imu (stamp-sorted) each estimate belongs to
     diagnostics: list           # DiagnosticsRecord, ~1 per second of bag time
     counters: dict              # final counters of the node pipeline
+    report: dict = None         # the assembler's final report (per sensor: state, counts)
+
+    def rejections(self) -> list:
+        """One line per contract topic some of whose messages were rejected: how many, why."""
+        topics = {'imu': c.IMU, 'grf': c.GRF, 'knee': c.KNEE, 'emg': c.EMG}
+        return [f'{topics[s]}: {r["rejected"]} of {r["received"]} messages rejected (last: '
+                f'{r["last_reason"]})' for s, r in (self.report or {}).items() if r.get('rejected')]
+
+    def no_estimate_reason(self) -> str:
+        """Why there is no estimate at all (the IMU rejected, non-finite output, errors)."""
+        n = self.counters
+        problems, _ = output_problems(self.report, 0, n['nonfinite_estimates'],
+                                      n['callback_errors'], {}, n['last_error'])
+        return problems[0] if problems else f'no estimate ({n["samples_skipped"]} IMU samples skipped)'
 
 
 def node_config(estimator: Optional[str] = None, input_case: Optional[str] = None,
@@ -74,11 +88,13 @@ def node_config(estimator: Optional[str] = None, input_case: Optional[str] = Non
 
 def load_params_file(path) -> dict:
     """hybrid_node's parameters from a ROS 2 parameter YAML file (as ``config/hybrid_node.yaml``:
-    ``<node name or /**>: ros__parameters: {...}``), nested names flattened with dots."""
+    ``<node name or /**>: ros__parameters: {...}``), nested names flattened with dots; values
+    typed as ROS types them (:mod:`ankle_estimator.nodes.ros_yaml`: ``5e-4`` is a float)."""
     import yaml
+    from ankle_estimator.nodes.ros_yaml import load_ros_yaml
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_ros_yaml(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
         raise ReplayError(f'{path}: cannot read the parameter file ({one_line(err)})') from None
     nodes = {k: v['ros__parameters'] for k, v in (data or {}).items()
@@ -116,7 +132,9 @@ class NodePipeline:
         self.last_error = ''
         self._period_ns = int(round(config.diagnostics_period_s * 1e9))
         self._next_diag_ns: Optional[int] = None
+        self._last_diag_ns: Optional[int] = None      # log time of the last diagnostics [ns]
         self._rate_counts, self._rate_ns = {}, None
+        self._output_counts = {}
 
     # --- messages, in log-time order -------------------------------------------------------
     def run(self, events, sensor_values: dict, progress=None) -> None:
@@ -149,6 +167,7 @@ class NodePipeline:
                     process()
         if self.pending is not None:
             process()
+        self._last_diagnostics(log_ns if events[0] else None)
         if progress is not None:
             progress.update(done - progress.n)
 
@@ -197,6 +216,13 @@ class NodePipeline:
         periods = (log_ns - self._next_diag_ns) // self._period_ns + 1
         self._next_diag_ns += periods * self._period_ns
         self.diagnostics.append(DiagnosticsRecord(len(self.rows) - 1, self.statuses(log_ns)))
+        self._last_diag_ns = log_ns
+
+    def _last_diagnostics(self, log_ns: Optional[int]) -> None:
+        """At the end of the bag: /diagnostics for what the last period did not report (the
+        whole bag if it was shorter than one period)."""
+        if log_ns is not None and self.rows and log_ns != self._last_diag_ns:
+            self.diagnostics.append(DiagnosticsRecord(len(self.rows) - 1, self.statuses(log_ns)))
 
     @property
     def counters(self) -> dict:
@@ -218,10 +244,14 @@ class NodePipeline:
         self._rate_ns = log_ns
         values = {'estimate_rate_hz': rates['estimates'], **self.counters,
                   **health_values(self.estimator)}
-        problems = report_problems(report)
+        output, self._output_counts = output_problems(report, len(self.rows), self.nonfinite,
+                                                      self.errors, self._output_counts,
+                                                      self.last_error)
+        problems = output + report_problems(report)
         if self.errors:
             problems.append(f'{self.errors} estimator errors')
-        return [(f'{PROG}: estimator', 'warn' if problems else 'ok', '; '.join(problems) or 'ok',
+        level = 'error' if output else ('warn' if problems else 'ok')
+        return [(f'{PROG}: estimator', level, '; '.join(problems) or 'ok',
                  values)] + sensor_statuses(PROG, report, rates)
 
 
@@ -273,7 +303,7 @@ def replay_bagdata(bag: BagData, estimator, config: NodeConfig,
         if bar is not None:
             bar.close()
     return ReplayResult(_series(pipe.rows, imu), np.array([i for i, _ in pipe.rows], np.int64),
-                        pipe.diagnostics, pipe.counters)
+                        pipe.diagnostics, pipe.counters, pipe.assembler.report())
 
 
 def _progress_bar(total: int, enabled: bool):
@@ -338,10 +368,7 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
     with the ground-truth topics): the walk goes through the node's pipeline, the truth serves
     as the reference (:func:`ankle_estimator.core.calibration.calibrate`)."""
     from ankle_estimator.core.calibration import calibrate
-    try:
-        bag = read_sensor_bag(path, namespace=namespace, truth=True)
-    except BagError as err:
-        raise ReplayError(f'calibration walk: {one_line(err)}') from None
+    bag = read_input(path, namespace, truth=True, what='calibration walk: ')
     if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
         raise ReplayError(f'{path}: a calibration walk needs {c.ANKLE_TRUTH} and {c.GRF_TRUTH}')
     recorder = _MeasurementRecorder()
@@ -355,14 +382,15 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
         raise ReplayError(one_line(err)) from None
 
 
-def read_input(path, namespace: str = '') -> BagData:
-    """The sensor topics of bag ``path`` (no ground truth); warnings go to stderr as one line."""
+def read_input(path, namespace: str = '', truth: bool = False, what: str = '') -> BagData:
+    """The sensor topics of bag ``path`` (and its ground truth with ``truth``); its warnings go
+    to stderr as one line each, errors become ReplayError; ``what`` prefixes both."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
         try:
-            bag = read_sensor_bag(path, namespace=namespace, truth=False)
+            bag = read_sensor_bag(path, namespace=namespace, truth=truth)
         except BagError as err:
-            raise ReplayError(one_line(err)) from None
+            raise ReplayError(what + one_line(err)) from None
     for w in caught:
-        print(f'{PROG}: warning: {one_line(w.message)}', file=sys.stderr)
+        print(f'{PROG}: warning: {what}{one_line(w.message)}', file=sys.stderr)
     return bag
