@@ -27,13 +27,13 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'sim_node = ankle_sim.sim_node:main',
+            'sim_node = ankle_estimator.entry:sim_node',
             'ankle_sim_bag = ankle_sim.sim_bag:main',
-            'ankle_record = ankle_estimator.nodes.record:main',
-            'hybrid_node = ankle_estimator.nodes.hybrid_node:main',
+            'ankle_record = ankle_estimator.entry:ankle_record',
+            'hybrid_node = ankle_estimator.entry:hybrid_node',
             'ankle_train = ankle_estimator.training.train:main',
-            'ankle_replay = ankle_estimator.replay.cli:main',
-            'ankle_eval = ankle_estimator.evaluation.evaluate:main',
+            'ankle_replay = ankle_estimator.entry:ankle_replay',
+            'ankle_eval = ankle_estimator.entry:ankle_eval',
             'ankle_demo = ankle_estimator.evaluation.demo:main',
             'ankle_import = ankle_estimator.labdata.cli:main',
         ],

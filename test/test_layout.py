@@ -15,6 +15,7 @@ LEVELS = {
     'ankle_estimator.nodes': 3, 'ankle_estimator.training': 3, 'ankle_estimator.labdata': 3,
     'ankle_estimator.replay': 4,
     'ankle_estimator.evaluation': 5,
+    'ankle_estimator.entry': 6,
 }
 #: modules that may import rclpy: the ROS edge
 ROS_EDGE = ('ankle_estimator.ros', 'ankle_estimator.nodes', 'ankle_sim.sim_node')

@@ -10,6 +10,7 @@ to ``BAG`` once complete, on Ctrl-C, SIGTERM or after ``--duration``: a ``BAG`` 
 a finished bag, a leftover ``BAG.partial`` an interrupted one.
 """
 import argparse
+import shutil
 import signal
 import sys
 import time
@@ -36,6 +37,24 @@ def parse_args(argv):
     if args.duration is not None and not args.duration > 0:
         parser.error(f'--duration must be > 0, got {args.duration}')
     return args
+
+
+def bad_topic(args) -> str:
+    """One line naming the first topic to record (contract topics under ``--namespace``,
+    ``--topics``) that is not a valid ROS topic name, or ''."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_topic_name import validate_topic_name
+
+    from ankle_estimator import contract as c
+    from ankle_estimator.io.bags import topic_name
+    named = [('--namespace', topic_name(t, args.namespace)) for t in c.SENSOR_TOPICS]
+    for option, topic in named + [('--topics', t) for t in args.topics]:
+        try:
+            validate_topic_name(topic)
+        except InvalidTopicNameException:
+            return (f'{option}: {topic!r} is not a valid ROS topic name (letters, digits, _ '
+                    'and / only, not starting with a digit)')
+    return ''
 
 
 def recorder_class():
@@ -105,6 +124,10 @@ def main(argv=None) -> int:
     if Path(args.bag).exists():
         print(f'ankle_record: {args.bag}: exists already, not overwriting', file=sys.stderr)
         return 2
+    problem = bad_topic(args)
+    if problem:
+        print(f'ankle_record: {problem}', file=sys.stderr)
+        return 2
     stop = init_ros('ankle_record', ros_args, large_dds_buffers=True)
     if stop is None:
         return 2
@@ -135,6 +158,8 @@ def main(argv=None) -> int:
         return 0
     except BaseException:
         writer.abort()
+        if writer.count == 0:      # nothing recorded: leave no BAG.partial to refuse the next try
+            shutil.rmtree(writer.partial, ignore_errors=True)
         raise
     finally:
         rclpy.try_shutdown()
