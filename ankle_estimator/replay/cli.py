@@ -94,7 +94,8 @@ def parse_args(argv):
                    help='user body mass [kg] (default: estimated online)')
     p.add_argument('--params-file', metavar='YAML',
                    help="hybrid_node's parameter file (e.g. config/hybrid_node.yaml): replay with "
-                        "the node's settings; the options above override it")
+                        "the node's settings (values typed as ROS types them); the options "
+                        "above override it")
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p.parse_args(argv)
 

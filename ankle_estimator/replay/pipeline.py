@@ -15,8 +15,8 @@ after it arrives.
 
 The replay (written by ``ankle_replay`` as a rosbag2 MCAP bag, :mod:`ankle_estimator.io.estimate_bag`) has one
 estimate per IMU sample that the node would estimate, with that sample's header stamp, and
-``/diagnostics`` once per second of bag time. The output depends only on the inputs (no wall
-clock), so replaying twice gives the same bag.
+``/diagnostics`` once per second of bag time and once at its end. The output depends only on
+the inputs (no wall clock), so replaying twice gives the same bag.
 """
 import sys
 import warnings
