@@ -231,6 +231,7 @@ def test_wrong_frame_ids_are_rejected_unless_any_frame_is_allowed():
 @pytest.mark.parametrize('values, reason', [
     ((['hip', 'ankle'], [0.1, 0.2]), "without 'knee'"),
     ((['hip', 'knee'], [0.1]), '2 names but 1 positions'),
+    ((['knee', 'hip'], [0.1]), '2 names but 1 positions'),
     ((['knee'], [0.3], [0.0, 0.0], []), '1 names but 2 velocities'),
     ((['knee'], [0.3], [], [1.0, 2.0]), '1 names but 2 efforts'),
     ((['knee'], [math.nan]), 'knee nan'),
@@ -308,3 +309,140 @@ def test_random_message_sequences_never_raise_and_give_plausible_measurements(ev
         else:
             a.feed('emg', None, numbers, now=t)
     assert set(a.report()) == {'imu', 'grf', 'knee', 'emg'}
+
+
+# ------------------------------------------------------------------------------ every guard
+# Each test below fails when the guard it names is removed from core/sync.py.
+
+def test_a_stale_reading_from_a_stalled_driver_is_not_fused_as_current():
+    """Guard: a value older than its sensor's timeout is not used. A force driver that stalls
+    and then delivers a reading stamped 250 ms ago: not fused, the sensor stays timed out."""
+    a = MeasurementAssembler()                       # force timeout 50 ms
+    for k in range(10):
+        a.feed('grf', T0 + k * DT, GRF, 'ankle')
+        assert imu(a, T0 + k * DT).grf_z == GRF[0]
+    for k in range(10, 260):                         # the driver stalls for 250 ms
+        assert imu(a, T0 + k * DT).grf_z is None
+    assert a.feed('grf', T0 + 10 * DT, GRF, 'ankle')  # its old reading arrives now
+    m = imu(a, T0 + 260 * DT)
+    assert m.grf_z is None and m.grf_torque_y is None
+    assert a.timed_out('grf') and a.report()['grf']['state'] == 'timed out'
+
+
+def test_the_gap_of_a_dropout_does_not_enter_the_sensor_rate():
+    """Guard: the interval across a dropout is not averaged into a sensor's period. After the
+    force sensor returns, the second reading is waited for again, as before the dropout."""
+    a = MeasurementAssembler(SyncConfig(enabled=('grf',),
+                                        timeouts={'grf': 0.01, 'knee': 0.1, 'emg': 0.1}))
+    for k in range(60):
+        t = T0 + k * DT
+        if not 20 <= k < 50:                         # 30 ms without the force sensor
+            a.feed('grf', t, GRF, 'ankle')
+        imu(a, t)
+    waiting = [not a.is_complete(T0 + k * DT) for k in (60, 61)]
+    assert waiting == [True, True]
+
+
+def test_a_reading_that_has_arrived_is_not_waited_for_even_from_a_faster_sensor():
+    """Guard: a sensor whose value for the IMU sample has arrived is not expected, whatever its
+    rate (force at 2 kHz, IMU at 1 kHz)."""
+    a = MeasurementAssembler(SyncConfig(enabled=('grf',)))
+    for k in range(10):
+        t = T0 + k * DT
+        a.feed('grf', t - DT / 2, GRF, 'ankle')
+        a.feed('grf', t, GRF, 'ankle')
+        assert a.is_complete(t), k
+        imu(a, t)
+
+
+def test_a_reading_due_only_for_a_later_imu_sample_is_not_waited_for():
+    """Guard: the waiting horizon is at most half an IMU period, whatever the tolerance. Force
+    at 100 Hz with a 4 ms tolerance, IMU at 1 kHz: the samples before the next force reading
+    are not held for it (it goes to a later sample)."""
+    a = MeasurementAssembler(SyncConfig(enabled=('grf',), tolerance_s=0.004))
+    complete = []
+    for k in range(40):
+        t = T0 + k * DT
+        if k % 10 == 0:
+            a.feed('grf', t, GRF, 'ankle')
+        complete.append(a.is_complete(t))
+        imu(a, t)
+    assert all(complete[20:])
+
+
+def test_emg_arrival_stamps_stay_between_the_imu_sample_and_the_next():
+    """Guards of the arrival stamp: never before the latest IMU sample (EMG whose arrival time
+    is before the IMU's is not dropped as old), at most one IMU period after it (EMG that
+    arrives while the IMU stalls goes to the next sample, not to one far ahead), and the IMU's
+    stamp itself for a non-finite arrival time (which would block the queue)."""
+    a = MeasurementAssembler(SyncConfig(enabled=('emg',)))
+    for k in range(5):
+        imu(a, T0 + k * DT)
+    t = T0 + 4 * DT
+    assert a.feed('emg', None, EMG, now=t - 1.0)                # "before" the IMU sample
+    assert imu(a, t + DT).emg is not None
+    assert a.feed('emg', None, EMG, now=t + DT + 0.0002 + 0.05)  # 50 ms after the IMU sample
+    assert imu(a, t + 2 * DT).emg is not None
+    assert a.feed('emg', None, EMG, now=math.nan)
+    assert imu(a, t + 3 * DT).emg is not None
+    a.feed('emg', None, EMG, now=t + 3 * DT + 0.0003)
+    assert imu(a, t + 4 * DT).emg is not None
+
+
+def test_a_looped_bag_fuses_nothing_of_the_old_timeline():
+    """Guard: a new IMU timeline drops every sensor's queued values. A bag looping 0.2 s back
+    while the force sensor falls silent: the force reading queued before the loop is not fused
+    when the new timeline passes its stamp."""
+    a = MeasurementAssembler()
+    imu(a, T0 - DT)
+    for k in range(5):
+        feed_all(a, T0 + k * DT)
+        imu(a, T0 + k * DT)
+    a.feed('grf', T0 + 5 * DT, GRF, 'ankle')          # queued for a sample that never comes
+    got = [imu(a, T0 - 0.2 + k * DT).grf_z for k in range(220)]
+    assert a.resets == 1 and got == [None] * 220
+    assert a.report()['grf']['state'] == 'timed out'
+
+
+@pytest.mark.parametrize('sensor, values, reason', [
+    ('grf', (2e4, 0.0, 0.0), 'force.z 20000.0 N outside'),
+    ('grf', (700.0, 6000.0, 0.0), 'force.x 6000.0 N outside'),
+    ('grf', (700.0, -6000.0, 0.0), 'force.x -6000.0 N outside'),
+    ('grf', (700.0, 0.0, -2000.0), 'torque.y -2000.0'),
+    ('knee', (['knee'], [-2.0]), 'knee -2.0 rad outside'),
+    ('emg', [0.1, -5.0, 0.2, 0.3], 'outside'),
+])
+def test_finite_values_beyond_each_limit_are_rejected(sensor, values, reason):
+    """Guard: every range of Limits, on its own (not only NaN/Inf)."""
+    a = MeasurementAssembler()
+    imu(a, T0 - DT)
+    if sensor == 'emg':
+        assert a.feed('emg', None, values, now=T0) is False
+    else:
+        assert a.feed(sensor, T0, values, 'ankle' if sensor == 'grf' else '') is False
+    assert a.rejected[sensor] == 1 and reason in a.last_reason[sensor]
+
+
+def test_bad_sync_settings_are_refused():
+    for name in ('tolerance_s', 'emg_tolerance_s', 'time_jump_s', 'max_gap_s'):
+        with pytest.raises(ValueError, match=f'{name} must be >= 0'):
+            SyncConfig(**{name: -0.1})
+
+
+def test_diagnostics_levels_and_problems_follow_the_sensor_states():
+    """sensor_statuses: error for a bad IMU, warn for another sensor that is not ok or that had
+    rejected values, ok otherwise; report_problems names the sensors that are not ok."""
+    from ankle_estimator.core.sync import report_problems, sensor_statuses
+    a = MeasurementAssembler(config_for_case('III'))   # GRF + knee
+    for k in range(5):
+        a.feed('knee', T0 + k * DT, KNEE, '')
+        imu(a, T0 + k * DT)
+    levels = {n.split(': ')[1]: (level, state) for n, level, state, _ in
+              sensor_statuses('node', a.report(), {})}
+    assert levels == {'imu': ('ok', 'ok'), 'grf': ('warn', 'never received'),
+                      'knee': ('ok', 'ok'), 'emg': ('ok', 'disabled')}
+    assert report_problems(a.report()) == ['grf never received']
+    a.feed('knee', T0 + 5 * DT, (['hip'], [0.1]), '')
+    statuses = sensor_statuses('node', a.report(), {}, imu_timed_out=True)
+    levels = {n.split(': ')[1]: (level, state) for n, level, state, _ in statuses}
+    assert levels['knee'] == ('warn', 'ok') and levels['imu'] == ('error', 'timed out')
