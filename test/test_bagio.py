@@ -285,3 +285,76 @@ def test_sim_bag_writes_one_bag_per_trial(tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
         main([str(tmp_path / 'bad'), '--task', 'walk', '--speed', '9'])
     assert err.value.code == 2
+
+
+# --- every structural byte of a layout is checked (io/cdr_layout.py) ----------------------------
+def _serialized(msg) -> bytes:
+    return bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+
+
+def _imu_msg(frame: str, sec: int):
+    header = T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](sec, 0), frame)
+    vec, quat = T['geometry_msgs/msg/Vector3'], T['geometry_msgs/msg/Quaternion']
+    return T['sensor_msgs/msg/Imu'](header, quat(0., 0., 0., 1.), np.zeros(9), vec(0., 0.5, 0.),
+                                    np.zeros(9), vec(0., 0., 9.8), np.zeros(9))
+
+
+def _wrench_msg(frame: str, sec: int):
+    header = T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](sec, 0), frame)
+    vec = T['geometry_msgs/msg/Vector3']
+    return T['geometry_msgs/msg/WrenchStamped'](header, T['geometry_msgs/msg/Wrench'](
+        vec(0., 0., 600.0 + sec), vec(0., 0., 0.)))
+
+
+def test_decode_keeps_each_messages_strings_when_only_their_contents_differ():
+    """IMU messages framed `map` between ones framed `imu`, GRF framed `world` between `ankle`
+    (same lengths, so same sizes): each message's frame comes out (and so is rejected by the
+    assembler), not the first message's; the same for a JointState's joint names."""
+    frames = ['imu', 'map', 'imu', 'map']
+    out = decode(c.IMU, [_serialized(_imu_msg(f, k + 1)) for k, f in enumerate(frames)])
+    assert list(out['frame_id']) == frames
+    frames = ['ankle', 'world', 'ankle']
+    out = decode(c.GRF, [_serialized(_wrench_msg(f, k + 1)) for k, f in enumerate(frames)])
+    assert list(out['frame_id']) == frames and same(out['force_z'], [601., 602., 603.])
+    header = T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](1, 0), '')
+    joints = [T['sensor_msgs/msg/JointState'](header, [name], np.array([0.3]), np.array([], float),
+                                              np.array([], float)) for name in ('knee', 'hip_')]
+    out = decode(c.KNEE, [_serialized(m) for m in joints])
+    assert [s[0] for s in out['joint_state']] == [('knee',), ('hip_',)]
+    assert same(out['position'], [0.3, np.nan])
+
+
+def test_decode_reads_big_endian_messages_one_by_one():
+    """The encapsulation header is structure: a big-endian message of the same size is not read
+    with the little-endian layout (decode falls back, or a layout without strings refuses it)."""
+    msgs = [_wrench_msg('ankle', 1), _wrench_msg('ankle', 2)]
+    big = lambda m: bytes(TYPESTORE.serialize_cdr(m, m.__msgtype__, little_endian=False))  # noqa: E731
+    raw = [_serialized(msgs[0]), big(msgs[1])]
+    assert len(raw[0]) == len(raw[1])
+    out = decode(c.GRF, raw)
+    assert same(out['force_z'], [601., 602.]) and list(out['stamp_ns']) == [1e9, 2e9]
+    vector = T['geometry_msgs/msg/Vector3'](1.0, 2.0, 3.0)
+    layout = FixedLayout(TYPESTORE, 'geometry_msgs/msg/Vector3', vector)
+    rows = np.frombuffer(_serialized(vector) + big(vector), np.uint8).reshape(2, -1)
+    assert layout.matches(rows[:1]) and not layout.matches(rows)
+
+
+def test_decode_keeps_each_messages_sequence_lengths():
+    """A JointState with one position and one with one effort have the same size: the sequence
+    counts are structure, so the second has no position (NaN), not the first one's layout."""
+    header = T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](1, 0), '')
+    one, none = np.array([0.3]), np.array([], float)
+    msgs = [T['sensor_msgs/msg/JointState'](header, ['knee'], one, none, none),
+            T['sensor_msgs/msg/JointState'](header, ['knee'], none, none, one)]
+    raw = [_serialized(m) for m in msgs]
+    assert len(raw[0]) == len(raw[1])
+    out = decode(c.KNEE, raw)
+    assert same(out['position'], [0.3, np.nan])
+    assert [s[1:] for s in out['joint_state']] == [((0.3,), (), ()), ((), (), (0.3,))]
+
+
+def test_layout_matches_only_rows_of_its_size():
+    layout = contract_layout(c.GRF)
+    rows = layout.pack(2, {'wrench.force.z': [1.0, 2.0]})
+    assert layout.matches(rows)
+    assert not layout.matches(rows[:, :-4]) and not layout.matches(rows[0])
