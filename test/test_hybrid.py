@@ -1,4 +1,7 @@
-"""The hybrid LSTM-UKF and per-user calibration on simulated walks of subjects the model never saw."""
+"""The hybrid LSTM-UKF (the Python reference class) and per-user calibration on simulated walks of
+subjects of the suite's own cohort (conftest.SUITE_COHORT_SEED): no model was trained, tuned or
+published on them. Accuracy bounds are ~1.3x the measured values (in comments); the deployed
+default (native, two models) has its own accuracy tests in test_deployed_default.py."""
 import json
 from dataclasses import replace
 
@@ -14,8 +17,9 @@ from ankle_estimator.core.hybrid import THETA_ERROR, HybridConfig, HybridEstimat
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
+from conftest import SUITE_COHORT_SEED
 
-UNSEEN = 1000   # cohort seed of test subjects (training uses seed 0)
+UNSEEN = SUITE_COHORT_SEED
 
 
 def _walk(index=0, speed=3.0, duration=24.0, seed=5, dropouts=((8.0, 11.0), (16.0, 19.0))):
@@ -49,9 +53,11 @@ def test_hybrid_tracks_an_unseen_subject(walk, hybrid_run):
     assert np.isfinite(x).all() and np.isfinite(sd).all()
     warm = trial.t > 3.0
     drop = ~trial.grf_published
-    assert metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm) < 4.0
-    assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & ~drop) < 1.0
-    assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) < 8.0
+    assert metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm) < 1.2     # measured 0.93
+    assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & ~drop) < 0.6    # measured 0.46
+    assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) < 3.3     # measured 2.50
+    # the published claim: the F_z interval covers about 95 % (measured 0.952)
+    assert 0.90 <= metrics.coverage_95(trial.grf_z_true, x[:, 1], sd[:, 1], warm) <= 0.98
     assert (x[:, 1] >= 0).all()
 
 
@@ -61,7 +67,7 @@ def test_hybrid_beats_the_ukf_inside_dropouts_and_on_the_angle(walk, hybrid_run)
     ukf, _ = _run(make_estimator('ukf'), ms)
     warm, drop = trial.t > 3.0, ~trial.grf_published
     assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) < \
-        0.5 * metrics.nrmse_pct(trial.grf_z_true, ukf[:, 1], warm & drop)
+        0.1 * metrics.nrmse_pct(trial.grf_z_true, ukf[:, 1], warm & drop)    # measured 0.064
     assert metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm) < \
         metrics.offset_free_nrmse_pct(trial.theta, ukf[:, 0], warm)
 
@@ -86,22 +92,24 @@ def test_bad_hybrid_parameter_is_one_line_error():
         HybridConfig.from_dict({'nonsense': 1.0})
 
 
-def test_calibration_removes_the_users_offset_and_calibrates_intervals(tmp_path):
-    cal_trial, cal_ms = _walk(index=2, speed=3.0, duration=50.0, seed=11, dropouts=())
+def test_calibration_removes_the_users_offset(tmp_path):
+    """Subject 1 of the suite's cohort: a new user's angle error is mostly a constant offset
+    (measured 6.34 %); calibrated on a 50 s walk at 3 km/h, replayed at 4.5 km/h, it is 1.83 %.
+    (Its interval coverage, a claim over subjects, is tested in test_deployed_default.py.)"""
+    cal_trial, cal_ms = _walk(index=1, speed=3.0, duration=50.0, seed=11, dropouts=())
     make = lambda cal: HybridEstimator(calibration=cal)   # noqa: E731
     cal = calibrate(make, cal_ms, cal_trial.theta, cal_trial.grf_z_true, source='sim')
-    assert cal.body_mass_kg == pytest.approx(cal_trial.body_mass_kg, abs=2.0)
+    assert cal.body_mass_kg == pytest.approx(cal_trial.body_mass_kg, abs=1.0)   # measured 0.0 kg off
     path = cal.save(tmp_path / 'user.json')
     assert Calibration.load(path) == cal
 
-    trial, ms = _walk(index=2, speed=4.5, duration=24.0, seed=12)
-    warm, drop = trial.t > 3.0, ~trial.grf_published
+    trial, ms = _walk(index=1, speed=4.5, duration=24.0, seed=12)
+    warm = trial.t > 3.0
     raw, _ = _run(HybridEstimator(), ms)
-    x, sd = _run(make_estimator('hybrid', calibration=str(path)), ms)
-    assert metrics.nrmse_pct(trial.theta, x[:, 0], warm) < metrics.nrmse_pct(trial.theta, raw[:, 0], warm)
-    assert metrics.nrmse_pct(trial.theta, x[:, 0], warm) < 8.0
-    cover = metrics.coverage_95(trial.theta, x[:, 0], sd[:, 0], warm)
-    assert 0.8 <= cover <= 1.0
+    x, _ = _run(make_estimator('hybrid', calibration=str(path), backend='python'), ms)
+    calibrated, new_user = (metrics.nrmse_pct(trial.theta, v[:, 0], warm) for v in (x, raw))
+    assert calibrated < 0.4 * new_user       # measured 0.29 (1.83 against 6.34 %)
+    assert calibrated < 2.4                  # measured 1.83
 
 
 def test_calibration_file_errors_name_the_file(tmp_path):
@@ -175,9 +183,10 @@ def test_the_default_hybrid_takes_f_z_in_dropouts_from_the_end_to_end_model(walk
     assert default.grf_lstm.model.path.name == 'hybrid_e2e_caseIV.safetensors' and single.grf_lstm is None
     x2, _ = _run(default, ms)
     x1, _ = _run(single, ms)
-    drop = ~trial.grf_published
+    warm, drop = trial.t > 3.0, ~trial.grf_published
     np.testing.assert_array_equal(x2[:, 0], x1[:, 0])
-    assert np.abs(x2[drop, 1] - x1[drop, 1]).max() > 5.0          # another F_z inside dropouts
+    two, one = (metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) for x in (x2, x1))
+    assert two < one                         # better inside dropouts: measured 2.11 against 2.50 %
     np.testing.assert_allclose(x2[~drop, 1], x1[~drop, 1], atol=1.0)   # the sensor's with it
     with pytest.raises(ValueError, match='lstm_caseIV.safetensors: the F_z model is for input case IV'):
         HybridEstimator(case='II', grf_model=default.model.path)
@@ -201,3 +210,20 @@ def test_population_angle_prior_without_calibration_drift_variance_with_it(walk)
     with pytest.raises(ValueError, match='calibration_drift_std_rad'):
         HybridConfig.from_dict({'calibration_drift_std_rad': -0.1})
     assert HybridConfig.from_dict({'calibration_drift_std_rad': 0.0}).calibration_drift_std_rad == 0.0
+
+
+@pytest.mark.parametrize('backend', ['python', 'native'])
+def test_in_dropouts_the_f_z_process_noise_is_raised(walk, backend):
+    """Q_t of F_z is raised while the force sensor is missing (q_grf_dropout_scale, 10): the F_z
+    prior is wider, so the gain toward the LSTM's pseudo-measurement and the posterior variance
+    are larger at every dropout sample (measured +0.5 to +1.0 %: the pseudo-measurement's R
+    dominates, so the effect on F_z is at most 1.6 N); with the sensor present nothing changes."""
+    trial, ms = walk
+    drop = ~trial.grf_published
+    var = {}
+    for scale in (1.0, 10.0):
+        est = make_estimator('hybrid', backend=backend, q_grf_dropout_scale=scale)
+        var[scale] = np.array([est.step(m).covariance[2, 2] for m in ms])
+    ratio = var[10.0] / var[1.0]
+    assert ratio[drop].min() > 1.004                   # measured 1.0052
+    np.testing.assert_array_equal(var[10.0][~drop & (trial.t < 8.0)], var[1.0][~drop & (trial.t < 8.0)])

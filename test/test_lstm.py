@@ -159,8 +159,8 @@ def test_short_training_run_converges():
     fmap.normalization = feat_norm
     train = ds.SequenceData(trials[:4], fmap, out_norm)
     val = ds.SequenceData(trials[4:], fmap, out_norm)
-    _, info = train_model(train, val, fmap, RATE, seed=1, max_epochs=12, minutes=2.0,
-                          progress=False, log=lambda m: None)
+    _, info = train_model(train, val, fmap, RATE, seed=1, max_epochs=12, minutes=60.0,
+                          progress=False, log=lambda m: None)   # the epochs stop it, not the clock
     history = info['history']
     mse = [h['val_mse'] for h in history]
     assert len(history) == 12 and info['best_epoch'] >= 6 and info['stopped_by'] == 'epochs'
@@ -299,25 +299,32 @@ def test_shipped_models_load(case):
 
 
 def test_lstm_estimator_on_a_simulated_walk_of_a_new_subject():
-    """Shipped case IV model, 200 Hz stream, unknown body mass, a 1 s force dropout."""
+    """Shipped case IV model, 200 Hz stream, unknown body mass, a 1 s force dropout, on a subject
+    of the suite's own cohort (conftest.SUITE_COHORT_SEED: no model was trained, tuned or
+    published on it). Bounds ~1.3x the measured values; the F_z interval covers about 95 %."""
+    from ankle_estimator.core import metrics
     from ankle_sim.cohort import make_cohort
     from ankle_sim.sensors import Faults
     from ankle_sim.simulate import simulate_trial
-    subject = make_cohort(3, seed=7)[2]                 # a subject no model was trained on
+    from conftest import SUITE_COHORT_SEED
+    subject = make_cohort(3, seed=SUITE_COHORT_SEED)[2]
     trial = simulate_trial(subject, task='walk', speed_kmh=3.5, duration_s=12.0, rate_hz=200.0,
                            seed=5, faults=Faults(dropout_windows=[(7.0, 8.0)]))
     est = LSTMEstimator(default_model_path('IV'))
-    out = np.array([est.step(measurement_at(trial, i)).x for i in range(trial.n)])
+    estimates = [est.step(measurement_at(trial, i)) for i in range(trial.n)]
+    out = np.array([e.x for e in estimates])
+    sd_fz = np.sqrt([e.covariance[2, 2] for e in estimates])
     assert np.all(np.isfinite(out))
     late = trial.t >= 2.0                              # after the start-up transient
     theta_err = out[late, 0] - trial.theta[late]
     fz_err = out[:, 2] - trial.grf_z_true
     drop = ~trial.grf_published
     span_theta, span_fz = np.ptp(trial.theta), np.ptp(trial.grf_z_true)
-    assert np.std(theta_err) / span_theta < 0.08                       # offset-free
-    assert np.sqrt(np.mean(fz_err[late] ** 2)) / span_fz < 0.08
-    assert np.sqrt(np.mean(fz_err[drop] ** 2)) / span_fz < 0.12
-    assert est.body_mass_kg == pytest.approx(subject.mass_kg, rel=0.05)
+    assert np.std(theta_err) / span_theta < 0.026                      # offset-free; measured 0.0201
+    assert np.sqrt(np.mean(fz_err[late] ** 2)) / span_fz < 0.020       # measured 0.0154
+    assert np.sqrt(np.mean(fz_err[drop] ** 2)) / span_fz < 0.022       # measured 0.0169
+    assert 0.90 <= metrics.coverage_95(trial.grf_z_true, out[:, 2], sd_fz, late) <= 0.98   # 0.958
+    assert est.body_mass_kg == pytest.approx(subject.mass_kg, rel=0.005)   # measured 0.1 %
 
 
 def test_ankle_train_bad_arguments_fail_with_one_line(capsys):
