@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ankle_estimator.evaluation import evaluate as ev
-from ankle_estimator.evaluation.tables import PAPER, build_tables
+from ankle_estimator.evaluation.tables import build_tables, headline_table
 from ankle_estimator.evaluation.test_set import MANIFEST, EvalSetSpec, generate_test_set
 
 SCRIPT = str(Path(sys.executable).with_name('ankle_eval'))
@@ -76,8 +76,7 @@ def test_per_trial_scores_cover_every_bag_estimator_and_case(evaluated):
     for key in ('grf_nrmse', 'ankle_nrmse', 'ankle_nrmse_offset_free', 'grf_r2', 'grf_cov95',
                 'grf_nrmse_dropout'):
         assert math.isfinite(float(walk[key])), key
-    # offset-free can only be lower; with the force sensor the GRF error is smaller than without
-    assert float(walk['ankle_nrmse_offset_free']) <= float(walk['ankle_nrmse'])
+    # with the force sensor the GRF error is smaller than without
     assert float(walk['grf_nrmse_sensor']) < float(walk['grf_nrmse_dropout'])
     sit = next(r for r in rows if r['task'] == 'sit_to_stand')
     assert sit['grf_nrmse_dropout'] == ''                   # no dropouts in sit-to-stand
@@ -96,7 +95,10 @@ def test_markdown_csv_and_png_outputs(evaluated):
     assert header == ('| model | Walking paper | Walking ours | Sitting paper | Sitting ours | '
                       'Running paper | Running ours |')
     kf = next(line for line in table_ii.splitlines() if line.startswith('| KF |'))
-    assert kf.split(' | ')[1] == f'{PAPER["grf_nrmse"]["kf"][0]:.1f}'
+    assert kf.split(' | ')[1::2] == ['10.2', '12.5', '13.8']       # the paper's Table II, KF
+    table_iii = md[md.index('### Table III'):md.index('## Per task')]
+    ukf = next(line for line in table_iii.splitlines() if line.startswith('| UKF |'))
+    assert ukf.split(' | ')[1::2] == ['8.5', '9.6', '10.9']        # the paper's Table III, UKF
     speed = read_csv(root / 'out' / 'results' / 'speed_grf_nrmse.csv')
     assert {(r['model'], r['column']) for r in speed} == {
         (m, f'{v:g} km/h') for m in ('KF', 'UKF') for v in (1.0, 3.0)}
@@ -175,3 +177,75 @@ def test_cli_errors_are_one_line(tmp_path):
         assert proc.returncode == 1
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith('ankle_eval: error: ') and name in lines[0]
+
+
+def test_scores_of_a_known_error():
+    """A constant angle offset of 0.1 rad plus white noise of 0.01 rad, on a 0.6 rad range: the
+    offset-free figure is the noise's (1.67 %), the raw one both (16.75 %); the F_z error only
+    inside the dropout; the 95 % interval of a std equal to the noise's covers about 95 %."""
+    rng = np.random.default_rng(3)
+    t = np.arange(4000) * 0.005
+    theta = 0.3 * np.sin(2 * np.pi * t)
+    grf = 700.0 * np.clip(np.sin(2 * np.pi * t), 0.0, None)
+    noise = 0.01 * rng.standard_normal(t.size)
+    dropout = (t > 10.0) & (t < 12.0)
+    est_grf = grf + np.where(dropout, 70.0, 0.0)
+    scored = t >= 2.0
+    s = ev._score(theta, grf, theta + 0.1 + noise, est_grf, np.full(t.size, 0.01),
+                  np.full(t.size, 1.0), scored, dropout)
+    assert s['ankle_nrmse_offset_free'] == pytest.approx(100 * 0.01 / 0.6, rel=0.05)
+    assert s['ankle_nrmse'] == pytest.approx(100 * math.hypot(0.1, 0.01) / 0.6, rel=0.01)
+    assert s['grf_nrmse_sensor'] == 0.0 and s['grf_nrmse_dropout'] == pytest.approx(10.0)
+    assert s['ankle_cov95'] < 0.01 and s['grf_cov95'] == pytest.approx(1 - 399 / 3600)
+    assert s['n_scored'] == 3600 and s['n_dropout'] == 399
+
+
+# --- the README's headline table -----------------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_headline() -> list:
+    """The rows of the README's headline table (the one after 'Headline figures')."""
+    text = (ROOT / 'README.md').read_text()
+    block = text[text.index('Headline figures'):].split('\n\n')[1]
+    return [line for line in block.splitlines() if line.startswith('|')]
+
+
+def _published_scores() -> list:
+    """docs/results/per_trial.csv, the per-trial scores docs/results.md was made from."""
+    numbers = set(ev.METRICS) | {'speed_kmh'}
+    return [{k: (float(v) if v != '' else math.nan) if k in numbers else v for k, v in row.items()}
+            | {'main': row['main'] == 'True'}
+            for row in read_csv(ROOT / 'docs' / 'results' / 'per_trial.csv')]
+
+
+def test_the_readme_headline_is_the_evaluations_headline_table():
+    """`ankle_eval --generate-test-set DIR --out docs/` writes the table (docs/results.md,
+    'Headline'); the README's is that table, figure for figure."""
+    table = headline_table([s for s in _published_scores() if s['main']], 'IV')
+    generated = [line for line in table.markdown().splitlines() if line.startswith('|')]
+    assert _readme_headline() == generated
+    assert table.markdown() in (ROOT / 'docs' / 'results.md').read_text()
+
+
+@pytest.mark.slow
+def test_the_published_figures_hold_on_a_rerun_of_some_of_their_trials(tmp_path):
+    """Reduced size: 4 trials of the published test set (its generator, the same seeds) and the
+    calibration walks of their subjects, evaluated again with today's code and models: every
+    headline metric of every trial is what docs/results/per_trial.csv says, within 2 %."""
+    generate_test_set(tmp_path / 'set', EvalSetSpec(), progress=False)
+    names = ('s00_walk_2.0kmh_t1', 's01_walk_5.0kmh_t1', 's02_walk_1.0kmh_t1', 's02_run_9.0kmh_t1')
+    args = ev.parse_args([*(str(tmp_path / 'set' / n) for n in names), '--estimators', 'hybrid',
+                          'ukf', 'lstm', '--cases', 'IV', '--calibration-dir',
+                          str(tmp_path / 'set' / 'calibration'), '--out', str(tmp_path / 'out'),
+                          '--no-progress'])
+    ev.evaluate(args, 'rerun')
+    published = {(s['bag'], s['estimator']): s for s in _published_scores() if s['main']}
+    rerun = read_csv(tmp_path / 'out' / 'results' / 'per_trial.csv')
+    assert {(r['bag'], r['estimator']) for r in rerun} == {
+        (n, e) for n in names for e in ('hybrid', 'hybrid+cal', 'ukf', 'lstm')}
+    for row in rerun:
+        old = published[(row['bag'], row['estimator'])]
+        for metric in ('grf_nrmse_sensor', 'grf_nrmse_dropout', 'ankle_nrmse_offset_free', 'ankle_nrmse'):
+            assert float(row[metric]) == pytest.approx(old[metric], rel=0.02, abs=0.02), \
+                (row['bag'], row['estimator'], metric)

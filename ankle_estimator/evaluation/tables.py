@@ -169,9 +169,36 @@ def dataset_label(score: dict) -> str:
     return f'{score.get("dataset", "simulated")}, {task_label(score["task"]).lower()}'
 
 
+#: The README's headline table: (row label, metric, tasks it averages over), and its columns.
+HEADLINE_ROWS = (('F_z, force sensor working', 'grf_nrmse_sensor', ('walk', 'run')),
+                 ('F_z, inside dropouts', 'grf_nrmse_dropout', ('walk', 'run')),
+                 ('ankle angle, offset-free', 'ankle_nrmse_offset_free', ('walk',)),
+                 ('ankle angle', 'ankle_nrmse', ('walk',)))
+HEADLINE_COLUMNS = {'hybrid': 'hybrid, new user', 'hybrid+cal': 'hybrid, calibrated',
+                    'ukf': 'UKF', 'lstm': 'LSTM'}
+
+
+def headline_table(main: list, main_case: str) -> Table:
+    """The README's headline figures: normalized RMSE (%) of the hybrid (new user and
+    calibrated), the UKF and the LSTM, the mean over the trials of the row's tasks (F_z over
+    walking and running, the angle over walking)."""
+    present = _present((s['estimator'] for s in main), LABEL_ORDER)
+    columns = [HEADLINE_COLUMNS[x] for x in HEADLINE_COLUMNS if x in present]
+    t = Table('headline', f'Headline: normalized RMSE (%), F_z over walking and running, the ankle '
+              f'angle over walking (case {main_case}; mean over trials)', '', columns,
+              [label for label, _, _ in HEADLINE_ROWS])
+    for label, metric, tasks in HEADLINE_ROWS:
+        cells = pivot(main, metric, lambda s: label, lambda s: HEADLINE_COLUMNS[s['estimator']],
+                      [label], columns, where=lambda s: s['task'] in tasks
+                      and s['estimator'] in HEADLINE_COLUMNS)
+        t.cells.update({key: f'{cell.mean:.2f}' for key, cell in cells.items() if cell.n})
+    return t
+
+
 def build_tables(scores: list, main_case: str = 'IV') -> list:
-    """(section, Table) pairs: paper tables II/III beside ours, per task, speed, input case,
-    subject, in dropout windows, interval coverage, and the hybrid's relative improvement.
+    """(section, Table) pairs: the README's headline table, paper tables II/III beside ours, per
+    task, speed, input case, subject, in dropout windows, interval coverage, and the hybrid's
+    relative improvement.
     All but the input-case tables use the scores of ``main_case``."""
     main = [s for s in scores if s.get('main', s['case'] == main_case)]
     if not main:
@@ -180,7 +207,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     tasks = _present((s['task'] for s in main), TASKS)
     walks = [s for s in main if s['task'] == 'walk']
     speeds = sorted({s['speed_kmh'] for s in walks if np.isfinite(s['speed_kmh'])})
-    out = []
+    out = [('Headline (README)', headline_table(main, main_case))]
     label = lambda s: s['estimator']   # noqa: E731
     rows = [LABELS[x] for x in labels]
     relabel = lambda cells: {(LABELS[r], col): v for (r, col), v in cells.items()}   # noqa: E731
