@@ -446,3 +446,24 @@ def test_calibration_walk_is_used(trial, own_bag, tmp_path):
     calibrated = estimates(read_output(tmp_path / 'calibrated'))
     np.testing.assert_array_equal(plain['stamp'], calibrated['stamp'])
     assert not np.array_equal(plain['theta'], calibrated['theta'])
+
+
+def test_messages_logged_after_the_wait_are_fused_by_their_stamps(trial, baseline, tmp_path):
+    """A recorder that logged the force sensor and the knee 3 ms after their IMU sample (longer
+    than the node's 1 ms wait, shorter than the 5 ms IMU period): by stamps (the default) every
+    sample is fused with its own values, as the live node fused them when they reached it in
+    time, and the estimates after the first samples equal those of the bag logged at the stamps;
+    replaying the 1 ms wait on these log times (--match log) leaves the force sensor out."""
+    latency = {c.IMU: 0, c.GRF: 3_000_000, c.KNEE: 3_000_000, c.EMG: 100_000}
+    bag = write_foreign_bag(tmp_path / 'late', trial, latency_ns=latency)
+    base = estimates(baseline)
+    after = base['stamp'] > base['stamp'][0] + 2 * 10**9
+    for match in ('stamp', 'log'):
+        replay(bag, tmp_path / match, estimator='ukf', progress=False, match=match)
+        late = estimates(read_output(tmp_path / match))
+        np.testing.assert_array_equal(late['stamp'], base['stamp'])
+        error = np.abs(late['grf_z'][after] - base['grf_z'][after]).max()
+        if match == 'stamp':
+            assert error < 1e-6
+        else:
+            assert error > 50.0

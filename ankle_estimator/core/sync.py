@@ -221,7 +221,12 @@ class MeasurementAssembler:
     # ------------------------------------------------------------------ IMU
     def is_complete(self, stamp: float) -> bool:
         """True if no enabled, live sensor is still expected to deliver for IMU ``stamp``."""
-        return not any(ch.expected(stamp, self._imu_period) for ch in self._channels.values())
+        return not self.waiting_for(stamp)
+
+    def waiting_for(self, stamp: float) -> list:
+        """The enabled, live sensors still expected to deliver for IMU ``stamp`` (see Waiting)."""
+        return [name for name, ch in self._channels.items()
+                if ch.expected(stamp, self._imu_period)]
 
     def on_imu(self, stamp: float, gyro_y: float, acc_z: float, frame_id: Optional[str] = None,
                now: Optional[float] = None) -> Optional[Measurement]:

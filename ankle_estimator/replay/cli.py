@@ -1,7 +1,7 @@
 """ankle_replay: run the node's estimator over a recorded bag and write its outputs as a bag.
 
 ``ankle_replay IN OUT [--estimator NAME] [--input-case C] [--model PATH] [--calibration CAL]
-[--namespace NS] [--body-mass KG] [--params-file YAML] [--no-progress]``
+[--namespace NS] [--body-mass KG] [--params-file YAML] [--match stamp|log] [--no-progress]``
 
 The replay itself is :func:`ankle_estimator.replay.pipeline.replay_bagdata` (see its module);
 this is the command line and the output bag (:mod:`ankle_estimator.io.estimate_bag`).
@@ -9,6 +9,7 @@ this is the command line and the output bag (:mod:`ankle_estimator.io.estimate_b
 import argparse
 import signal
 import sys
+import textwrap
 from pathlib import Path
 from typing import Optional
 
@@ -19,7 +20,7 @@ from ankle_estimator.io.bags import BagError
 from ankle_estimator.io.estimate_bag import write_estimate_bag
 from ankle_estimator.io.messages import TYPESTORE
 from ankle_estimator.nodes.params import ConfigError, unknown_parameters
-from ankle_estimator.replay.pipeline import (PROG, ReplayError, ReplayResult, build_estimator,
+from ankle_estimator.replay.pipeline import (MATCH_MODES, PROG, ReplayError, ReplayResult, build_estimator,
                                              calibration_from_bag, is_bag_path, load_params_file,
                                              node_config, read_input, replay_bagdata)
 
@@ -31,11 +32,12 @@ class Terminated(BaseException):
 def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optional[str] = None,
            model: Optional[str] = None, calibration: Optional[str] = None, namespace: str = '',
            body_mass_kg: Optional[float] = None, progress: bool = True,
-           params_file: Optional[str] = None) -> ReplayResult:
+           params_file: Optional[str] = None, match: str = 'stamp') -> ReplayResult:
     """Replay bag ``in_path`` through the node's ``estimator`` and write bag ``out_path``.
 
     Settings: hybrid_node's defaults, then the node parameter file ``params_file``, then the
-    arguments not None. ``calibration``: a calibration walk of the user (a bag with ground
+    arguments not None. ``match``: how sensor messages are matched to IMU samples ('stamp' or
+    'log', :mod:`ankle_estimator.replay.pipeline`). ``calibration``: a calibration walk of the user (a bag with ground
     truth; the estimator is calibrated on it first) or a calibration file (passed to the
     estimator as the node's ``calibration`` parameter)."""
     out_path = Path(out_path)
@@ -60,7 +62,7 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
         raise ReplayError(f'{in_path}: no {c.IMU} messages, nothing to step the estimator on')
     cal = calibration_from_bag(calibration, config, namespace) if walk else None
     est = build_estimator(config, cal)
-    result = replay_bagdata(bag, est, config, progress=progress)
+    result = replay_bagdata(bag, est, config, progress=progress, match=match)
     if not len(result.series):
         raise ReplayError(f'{in_path}: the estimator produced no estimate '
                           f'({result.counters["samples_skipped"]} IMU samples rejected)')
@@ -73,10 +75,24 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     return result
 
 
+DESCRIPTION = (
+    'Run the estimator of hybrid_node over a recorded bag (its ground truth is never read) and '
+    'write the estimates as a rosbag2 MCAP bag.',
+    "Each IMU sample is fused, as hybrid_node fuses it, with the other sensors' values by their "
+    'header stamps (--match stamp, the default): a message the recorder logged late is still '
+    'fused with its sample, as the live node did when it arrived within the wait. Only what the '
+    'node also decides by arrival stays log-time dependent: a sensor it does not expect yet '
+    '(its first message, its first after a timeout) and EMG, which has no header. --match log '
+    "replays the node's max_wait_s on the recorder's log times instead.")
+
+
+def _paragraphs(texts) -> str:
+    return '\n\n'.join(textwrap.fill(t, 79) for t in texts)
+
+
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog=PROG, description=(
-        'Run the estimator of hybrid_node over a recorded bag (its ground truth is never read) '
-        'and write the estimates as a rosbag2 MCAP bag.'))
+    p = argparse.ArgumentParser(prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                description=_paragraphs(DESCRIPTION))
     p.add_argument('input', metavar='IN', help='rosbag2 folder (MCAP or sqlite3) or .mcap file')
     p.add_argument('output', metavar='OUT', help='new bag folder to write (must not exist)')
     p.add_argument('--estimator', choices=ESTIMATORS, help='default: hybrid (as the node)')
@@ -93,6 +109,9 @@ def parse_args(argv):
     p.add_argument('--params-file', metavar='YAML',
                    help="hybrid_node's parameter file (e.g. config/hybrid_node.yaml): replay with "
                         "the node's settings; the options above override it")
+    p.add_argument('--match', choices=MATCH_MODES, default='stamp',
+                   help='stamp: fuse what the live node fuses, by header stamps (default); '
+                        "log: apply the node's max_wait_s to the bag's log times")
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p.parse_args(argv)
 
@@ -107,7 +126,8 @@ def main(argv=None) -> int:
     try:
         result = replay(args.input, args.output, args.estimator, args.input_case, args.model,
                         args.calibration, args.namespace, args.body_mass,
-                        progress=not args.no_progress, params_file=args.params_file)
+                        progress=not args.no_progress, params_file=args.params_file,
+                        match=args.match)
     except ReplayError as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return 1

@@ -2,24 +2,39 @@
 
 IN is read with :func:`ankle_estimator.io.bags.read_sensor_bag` (rosbag2 folder, MCAP or sqlite3,
 metadata v8/v9, or a bare ``.mcap``) *without* its ground-truth topics, so the estimator cannot
-see them. Its sensor messages are fed in bag log-time order (= the order a node received them)
-through what ``hybrid_node`` runs per message (:class:`NodePipeline`): the same
-:class:`~ankle_estimator.core.sync.MeasurementAssembler` (validation, fusion by stamp, waiting up to
-``max_wait_s`` for the sensors due at an IMU stamp), the same estimator from
-:func:`~ankle_estimator.core.factory.make_estimator`, the same resets (time jump, non-finite estimate,
-estimator exception) and the node's parameters (:mod:`ankle_estimator.nodes.params`: its
-defaults, or its YAML file with ``--params-file``).
-Waiting is measured in log time: a pending IMU sample is estimated when its sensors have
-arrived, when the next IMU message arrives, or when a message logged more than ``max_wait_s``
-after it arrives.
+see them. Its sensor messages go through what ``hybrid_node`` runs per message
+(:class:`NodePipeline`): the same :class:`~ankle_estimator.core.sync.MeasurementAssembler`
+(validation, fusion by stamp, waiting for the sensors due at an IMU stamp), the same estimator
+from :func:`~ankle_estimator.core.factory.make_estimator`, the same resets (time jump, non-finite
+estimate, estimator exception) and the node's parameters (:mod:`ankle_estimator.nodes.params`:
+its defaults, or its YAML file with ``--params-file``).
+
+Two ways to decide which sensor messages an IMU sample is fused with (``match``):
+
+* ``'stamp'`` (default): what the live node fuses when every message it waits for arrives within
+  its wait. Messages are taken in bag log-time order (= the order a recorder received them); for
+  each IMU sample, the messages of every sensor the assembler expects at its stamp
+  (:meth:`~ankle_estimator.core.sync.MeasurementAssembler.waiting_for`) are taken ahead of their
+  log time while their header stamp is at most the sync tolerance newer than the IMU sample
+  (EMG, which has no header: its next message if it was logged before the next IMU message).
+  So a message the recorder logged late is fused as the node fused it; what stays log-time
+  dependent is what the node's rule makes so live too: a sensor it does not expect yet (its
+  first messages, its first after a timeout) counts only if logged before the IMU sample, and
+  EMG is stamped by its arrival (the recorder's, not the node's).
+* ``'log'``: the node's wait replayed on the recorder's log times: a pending IMU sample is
+  estimated when its sensors have arrived, when the next IMU message arrives, or when a message
+  logged more than ``max_wait_s`` after it arrives. Useful to see what a node that received the
+  messages when the recorder did, with that ``max_wait_s``, would have missed.
 
 The replay (written by ``ankle_replay`` as a rosbag2 MCAP bag, :mod:`ankle_estimator.io.estimate_bag`) has one
 estimate per IMU sample that the node would estimate, with that sample's header stamp, and
 ``/diagnostics`` once per second of bag time. The output depends only on the inputs (no wall
 clock), so replaying twice gives the same bag.
 """
+import functools
 import sys
 import warnings
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -103,7 +118,7 @@ class NodePipeline:
                  imu_log_ns: np.ndarray, imu_gyro: list, imu_acc: list, imu_frames=None):
         self.estimator, self.config = estimator, config
         self.assembler = MeasurementAssembler(config.sync)
-        self._stamp = (imu_stamp_ns * 1e-9).tolist()     # [s], as the node computes it
+        self._stamp = stamp_seconds(imu_stamp_ns).tolist()
         self._log_ns = imu_log_ns.tolist()
         self._gyro, self._acc = imu_gyro, imu_acc
         self._frames = imu_frames
@@ -117,8 +132,97 @@ class NodePipeline:
         self._period_ns = int(round(config.diagnostics_period_s * 1e9))
         self._next_diag_ns: Optional[int] = None
         self._rate_counts, self._rate_ns = {}, None
+        self._allowance = config.sync.tolerance_s
+        self._imu_positions, self._imu_cursor = None, 0
 
-    # --- messages, in log-time order -------------------------------------------------------
+    # --- messages, in log-time order, waits by header stamp ------------------------------------
+    def run_by_stamp(self, events, sensor_values: dict, progress=None) -> None:
+        """Process ``events`` (as :meth:`run`) with the ``'stamp'`` rule of the module doc: each
+        IMU sample is estimated once the messages of the sensors it waits for are fed, taken
+        ahead of their log time while their stamps are due (see :meth:`_take_due`)."""
+        kinds, index, logs = events
+        queues = {kind: deque(p for p, k in enumerate(kinds) if k == kind)
+                  for kind in sensor_values}
+        taken = bytearray(len(kinds))
+        done = 0
+        for p, (kind, i, log_ns) in enumerate(zip(kinds, index, logs)):
+            if taken[p]:
+                continue
+            if kind != _IMU:
+                queues[kind].popleft()
+                self._feed(sensor_values[kind], index[p], log_ns)
+                continue
+            self.pending = i
+            self._take_due(p, events, sensor_values, queues, taken)
+            self.process_pending()
+            done += 1
+            if progress is not None and done % _PROGRESS_EVERY == 0:
+                progress.update(_PROGRESS_EVERY)
+        if progress is not None:
+            progress.update(done - progress.n)
+
+    def _take_due(self, p, events, sensor_values, queues, taken) -> None:
+        """While the pending IMU sample (event ``p``) waits for a sensor whose next message is
+        due at its stamp, receive every message up to that one (ahead of their log time); if
+        it still waits for a message that never comes, those logged within ``max_wait_s``."""
+        kinds, index, logs = events
+        t = self._stamp[self.pending]
+        next_imu = self._next_imu_position(p, kinds)
+        received = p + 1                # the messages before this event have been fed
+        receive = functools.partial(self._receive, events, sensor_values, queues, taken)
+        while True:
+            q = self._due_message(t, next_imu, sensor_values, queues, index)
+            if q is None:
+                break
+            received = receive(received, q + 1)
+        if self.assembler.waiting_for(t):
+            end = received
+            while end < next_imu and logs[end] - logs[p] <= self.max_wait_ns:
+                end += 1
+            receive(received, end)
+
+    def _due_message(self, t, next_imu, sensor_values, queues, index) -> Optional[int]:
+        """Event position of the next message of a sensor the IMU sample at ``t`` waits for, if
+        it is due at ``t`` (a stamp within the sensor's timeout before ``t`` and the tolerance
+        after it; EMG: logged before the next IMU message), else None."""
+        for sensor in self.assembler.waiting_for(t):
+            kind = _SENSOR_KIND[sensor]
+            queue = queues.get(kind)
+            if not queue:
+                continue
+            q = queue[0]
+            stamps = sensor_values[kind][1]
+            if stamps is None:
+                if q < next_imu:
+                    return q
+            elif t - self.config.sync.timeouts[sensor] < stamps[index[q]] <= t + self._allowance:
+                return q
+        return None
+
+    def _receive(self, events, sensor_values, queues, taken, start: int, stop: int) -> int:
+        """Feed the sensor messages at event positions ``start`` to ``stop`` not fed yet."""
+        kinds, index, logs = events
+        for r in range(start, stop):
+            if kinds[r] != _IMU and not taken[r]:
+                queues[kinds[r]].popleft()
+                taken[r] = 1
+                self._feed(sensor_values[kinds[r]], index[r], logs[r])
+        return max(start, stop)
+
+    def _next_imu_position(self, p, kinds) -> int:
+        if self._imu_positions is None:
+            self._imu_positions = [q for q, k in enumerate(kinds) if k == _IMU] + [len(kinds)]
+            self._imu_cursor = 0
+        while self._imu_positions[self._imu_cursor] <= p:
+            self._imu_cursor += 1
+        return self._imu_positions[self._imu_cursor]
+
+    def _feed(self, value_lists, i, log_ns) -> None:
+        sensor, stamps, values, frames = value_lists
+        self.assembler.feed(sensor, None if stamps is None else stamps[i], values[i],
+                            None if frames is None else frames[i], now=log_ns * 1e-9)
+
+    # --- messages, in log-time order, waits in log time ---------------------------------------
     def run(self, events, sensor_values: dict, progress=None) -> None:
         """Process ``events`` = (kind, index, log_ns) lists in log-time order: IMU messages as
         ``_on_imu``, the others as ``_feed`` (``sensor_values[kind]`` = (sensor name, stamps or
@@ -244,9 +348,22 @@ def _events(bag: BagData, sensors) -> tuple:
     return kinds[order], index[order], logs[order]
 
 
-def replay_bagdata(bag: BagData, estimator, config: NodeConfig,
-                   progress: bool = False) -> ReplayResult:
-    """Run ``estimator`` (reset first) over the sensor topics of ``bag`` as the node would."""
+def stamp_seconds(stamp_ns: np.ndarray) -> np.ndarray:
+    """Header stamps [ns] in seconds computed as the node does (``sec + nanosec * 1e-9``, not
+    ``ns * 1e-9``, which differs by up to a float ulp, ~2e-7 s in 2026)."""
+    sec, nanosec = np.divmod(np.asarray(stamp_ns, np.int64), 1_000_000_000)
+    return sec.astype(float) + nanosec.astype(float) * 1e-9
+
+
+MATCH_MODES = ('stamp', 'log')
+
+
+def replay_bagdata(bag: BagData, estimator, config: NodeConfig, progress: bool = False,
+                   match: str = 'stamp') -> ReplayResult:
+    """Run ``estimator`` (reset first) over the sensor topics of ``bag`` as the node would;
+    ``match``: 'stamp' or 'log' (module doc)."""
+    if match not in MATCH_MODES:
+        raise ValueError(f'match {match!r}; allowed: {", ".join(MATCH_MODES)}')
     imu = bag.imu
     if imu is None or not len(imu):
         raise ReplayError(f'{bag.path}: no {c.IMU} messages, nothing to step the estimator on')
@@ -257,18 +374,19 @@ def replay_bagdata(bag: BagData, estimator, config: NodeConfig,
     values = {}
     grf = bag.get(c.GRF)
     if grf is not None:
-        values[_GRF] = 'grf', (grf.stamp_ns * 1e-9).tolist(), list(zip(
+        values[_GRF] = 'grf', stamp_seconds(grf.stamp_ns).tolist(), list(zip(
             grf['force_z'].tolist(), grf['force_x'].tolist(), grf['torque_y'].tolist())), frames(grf)
     knee = bag.get(c.KNEE)
     if knee is not None:
-        values[_KNEE] = 'knee', (knee.stamp_ns * 1e-9).tolist(), knee['joint_state'].tolist(), None
+        values[_KNEE] = 'knee', stamp_seconds(knee.stamp_ns).tolist(), knee['joint_state'].tolist(), None
     emg = bag.get(c.EMG)
     if emg is not None:     # no header: stamped by its arrival (log) time, as in the node
         values[_EMG] = 'emg', None, emg['values'].tolist(), None
     kinds, index, logs = _events(bag, config.sync.enabled)
     bar = _progress_bar(len(imu), progress)
     try:
-        pipe.run((kinds.tolist(), index.tolist(), logs.tolist()), values, bar)
+        run = pipe.run_by_stamp if match == 'stamp' else pipe.run
+        run((kinds.tolist(), index.tolist(), logs.tolist()), values, bar)
     finally:
         if bar is not None:
             bar.close()
