@@ -9,9 +9,12 @@ Sensor topics (inputs of the estimators):
 * ``/imu`` sensor_msgs/msg/Imu: ``angular_velocity.y`` = ankle joint angular velocity [rad/s],
   dorsiflexion positive; ``linear_acceleration.z`` = the body's vertical specific force [m/s^2]
   (about +9.81 standing still); ``orientation_covariance[0] = -1`` (no orientation).
-* ``/grf`` geometry_msgs/msg/WrenchStamped, frame ``ankle``: ``force.z`` = vertical GRF under the
-  instrumented foot [N]; ``force.x`` = anterior-posterior shear [N]; ``torque.y`` = moment of the
-  GRF about the ankle axis [N m], dorsiflexing positive (``r_COP = torque.y / force.z``).
+* ``/grf`` geometry_msgs/msg/WrenchStamped, frame ``ankle`` (REP 103: x forward, y to the left,
+  z up): ``force.z`` = vertical GRF under the instrumented foot [N]; ``force.x`` =
+  anterior-posterior shear [N]; ``torque.y`` = moment of the GRF about the ankle's y axis [N m],
+  right-hand rule, so plantarflexing positive: ``torque.y = -r_COP * force.z`` with r_COP the
+  centre of pressure ahead of the ankle (:data:`GRF_TORQUE_Y_SIGN`; before 2026-12 the contract
+  had the opposite sign, see the README).
 * ``/knee/joint_states`` sensor_msgs/msg/JointState: name ``["knee"]``, position = knee flexion [rad].
 * ``/emg`` std_msgs/msg/Float32MultiArray: ``[TA, GAS, BF, VL]`` activation, fraction of MVC (optional).
 
@@ -24,7 +27,16 @@ Ground truth (simulator only, never read by an estimator):
 Estimator outputs:
 
 * ``/ankle/estimate`` sensor_msgs/msg/JointState name ``["ankle"]`` (theta, theta_dot, torque).
-* ``/grf/estimate`` geometry_msgs/msg/WrenchStamped, frame ``ankle`` (force.z = F_z [N]).
+* ``/grf/estimate`` geometry_msgs/msg/WrenchStamped, frame ``ankle`` (force.z = F_z [N];
+  torque.y the estimated ankle torque, which balances the GRF moment in stance: the same sign
+  convention as ``/grf`` torque.y, ~ ``-r_COP * F_z``).
+* ``/ankle/estimate/std`` sensor_msgs/msg/JointState and ``/grf/estimate/std``
+  geometry_msgs/msg/WrenchStamped: the estimate's uncertainty, each with the header (stamp and
+  frame) of its estimate message and the standard deviation in the field the estimate is in:
+  position = std of theta [rad], velocity = std of theta_dot [rad/s] (effort empty: the torque has
+  none); force.z = std of F_z [N] (the other fields 0). From the diagonal of the 3x3 covariance
+  over [theta, theta_dot, F_z], which ``/ankle/estimate/covariance`` (std_msgs/Float64MultiArray,
+  header-less, published right before its estimate) still carries whole, for compatibility.
 """
 
 IMU = '/imu'
@@ -35,8 +47,14 @@ ANKLE_TRUTH = '/ankle/ground_truth'
 GRF_TRUTH = '/grf/ground_truth'
 ANKLE_ESTIMATE = '/ankle/estimate'
 GRF_ESTIMATE = '/grf/estimate'
+ANKLE_ESTIMATE_STD = '/ankle/estimate/std'
+GRF_ESTIMATE_STD = '/grf/estimate/std'
 
 GRF_FRAME = 'ankle'
+#: ``/grf`` (and ``/grf/ground_truth``) ``torque.y`` = GRF_TORQUE_Y_SIGN * the GRF moment about the
+#: ankle taken dorsiflexing positive (``r_COP * F_z``, what the estimators, the simulator's
+#: ``grf_torque_y`` and the LSTM features use inside): REP 103's right-hand rule about y (left).
+GRF_TORQUE_Y_SIGN = -1.0
 IMU_FRAME = 'imu'
 KNEE_JOINT = 'knee'
 ANKLE_JOINT = 'ankle'

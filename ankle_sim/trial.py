@@ -29,7 +29,7 @@ class Trial:
     acc_z: np.ndarray         # /imu linear_acceleration.z [m/s^2], body vertical specific force g + z''
     grf_z: np.ndarray         # /grf force.z [N], instrumented foot
     grf_x: np.ndarray         # /grf force.x [N], anterior-posterior shear
-    grf_torque_y: np.ndarray  # /grf torque.y [N m], GRF moment about the ankle, dorsiflexing +
+    grf_torque_y: np.ndarray  # GRF moment about the ankle [N m], dorsiflexing + (/grf torque.y = -this)
     knee: np.ndarray          # /knee/joint_states position [rad], flexion +
     emg: np.ndarray           # /emg (n, 4) TA, GAS, BF, VL activation [fraction of MVC]
     imu_published: np.ndarray   # bool: an /imu message exists for this sample

@@ -92,8 +92,10 @@ def test_round_trip_equals_trial_at_every_published_sample(trial, tmp_path):
     assert same(imu['gyro_y'], trial.gyro_y[keep]) and same(imu['acc_z'], trial.acc_z[keep])
     keep = order[trial.grf_published[order]]
     assert same(grf.stamp_ns, ns(trial.stamp[keep]))
-    for name, field in (('force_z', 'grf_z'), ('force_x', 'grf_x'), ('torque_y', 'grf_torque_y')):
+    for name, field in (('force_z', 'grf_z'), ('force_x', 'grf_x')):
         assert same(grf[name], getattr(trial, field)[keep])
+    # torque.y in REP 103 (right-hand rule about y to the left): minus the dorsiflexing moment
+    assert same(grf['torque_y'], -trial.grf_torque_y[keep])
     assert same(data.get(c.KNEE)['position'], trial.knee[order])
     emg = data.get(c.EMG)
     assert same(emg['data'], trial.emg[order].astype(np.float32))
@@ -102,7 +104,7 @@ def test_round_trip_equals_trial_at_every_published_sample(trial, tmp_path):
     assert same(truth['theta'], trial.theta[order]) and same(truth['moment'], trial.ankle_moment[order])
     assert same(truth['theta_dot'], trial.theta_dot[order])
     assert same(gtruth['force_z'], trial.grf_z_true[order])
-    assert same(gtruth['torque_y'], trial.grf_torque_true[order])
+    assert same(gtruth['torque_y'], -trial.grf_torque_true[order])
 
 
 def test_measurements_one_per_imu_sample_with_gaps_in_dropouts(trial, tmp_path):

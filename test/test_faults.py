@@ -67,7 +67,7 @@ def trial_messages(trial, start_ns: int = START_NS, samples=None) -> List[Msg]:
         if trial.grf_published[k]:
             out.append(Msg(c.GRF, s, s, {'force_z': float(trial.grf_z[k]),
                                          'force_x': float(trial.grf_x[k]),
-                                         'torque_y': float(trial.grf_torque_y[k])}, c.GRF_FRAME, k))
+                                         'torque_y': -float(trial.grf_torque_y[k])}, c.GRF_FRAME, k))
         if trial.knee_published[k]:
             out.append(Msg(c.KNEE, s, s, {'name': [c.KNEE_JOINT], 'position': [float(trial.knee[k])],
                                           'velocity': [], 'effort': []}, '', k))
@@ -151,7 +151,7 @@ def read_output(path: Path) -> dict:
     """Arrays of a replay output bag: ``stamp`` [ns], ``theta``, ``theta_dot``, ``torque``,
     ``grf_z``, ``cov`` (n, 3, 3); ``statuses``: every /diagnostics message as ``{sensor or
     'estimator': (level, message, {key: value})}``, ``status``: the last of them."""
-    joint, wrench, cov, statuses = [], [], [], []
+    joint, wrench, cov, statuses, joint_std, wrench_std = [], [], [], [], [], []
     with Reader(path) as reader:
         for conn, _, raw in reader.messages():
             msg = JAZZY.deserialize_cdr(raw, conn.msgtype)
@@ -160,8 +160,16 @@ def read_output(path: Path) -> dict:
                                                           {kv.key: kv.value for kv in s.values})
                                  for s in msg.status})
             else:
-                {c.ANKLE_ESTIMATE: joint, c.GRF_ESTIMATE: wrench, COVARIANCE_TOPIC: cov}[
+                {c.ANKLE_ESTIMATE: joint, c.GRF_ESTIMATE: wrench, COVARIANCE_TOPIC: cov,
+                 c.ANKLE_ESTIMATE_STD: joint_std, c.GRF_ESTIMATE_STD: wrench_std}[
                     conn.topic].append(msg)
+    # the standard deviations: the estimate's headers, the covariance's diagonal
+    assert [m.header for m in joint_std] == [m.header for m in joint]
+    assert [m.header for m in wrench_std] == [m.header for m in wrench]
+    std = np.sqrt(np.array([np.diag(np.reshape(m.data, (3, 3))) for m in cov]).reshape(-1, 3))
+    np.testing.assert_allclose(np.array([(m.position[0], m.velocity[0]) for m in joint_std]
+                                        ).reshape(-1, 2), std[:, :2], rtol=1e-12)
+    np.testing.assert_allclose([m.wrench.force.z for m in wrench_std], std[:, 2], rtol=1e-12)
     return {'stamp': np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in joint]),
             'theta': np.array([m.position[0] for m in joint]),
             'theta_dot': np.array([m.velocity[0] for m in joint]),

@@ -68,7 +68,10 @@ class NodeRig:
             Parameter(k, value=v) for k, v in (params or {}).items()])
         self.io = rclpy.create_node(io_name, context=self.context)
         self.estimates, self.wrenches, self.covariances, self.diagnostics = [], [], [], []
+        self.joint_stds, self.wrench_stds = [], []
         for kind, topic, sink, size in (
+                (JointState, 'ankle/estimate/std', self.joint_stds, depth),
+                (WrenchStamped, 'grf/estimate/std', self.wrench_stds, depth),
                 (JointState, 'ankle/estimate', self.estimates, depth),
                 (WrenchStamped, 'grf/estimate', self.wrenches, depth),
                 (Float64MultiArray, 'ankle/estimate/covariance', self.covariances, depth),
@@ -185,6 +188,13 @@ def test_one_estimate_per_imu_sample_with_its_stamp_and_all_outputs(rig):
     cov = rig.covariances[-1]
     assert [(d.label, d.size, d.stride) for d in cov.layout.dim] == [('row', 3, 9), ('col', 3, 3)]
     np.testing.assert_allclose(np.reshape(cov.data, (3, 3)), np.diag([1.0, 2.0, 3.0]))
+    # the standard deviations, on stamped messages with their estimate's header
+    rig.spin_until(lambda: len(rig.joint_stds) == 30 and len(rig.wrench_stds) == 30, 1.0)
+    assert [s.header for s in rig.joint_stds] == [e.header for e in rig.estimates]
+    assert [s.header for s in rig.wrench_stds] == [w.header for w in rig.wrenches]
+    assert all(list(s.name) == ['ankle'] and list(s.effort) == [] for s in rig.joint_stds)
+    assert {(s.position[0], s.velocity[0], w.wrench.force.z)
+            for s, w in zip(rig.joint_stds, rig.wrench_stds)} == {(1.0, 2.0 ** 0.5, 3.0 ** 0.5)}
     assert rig.spin_until(lambda: rig.markers, 1.0)
     rig.fresh_diagnostics()
     parts = {m.id: m for m in rig.markers[-1].markers}
@@ -499,3 +509,43 @@ def test_params_file_applies_under_a_remapped_node_name_and_sigterm_stops_cleanl
     assert 'estimator ukf, input case II' in out_a
     assert f'{shipped} has no section for node /left/other' in out_a
     assert 'estimator kf, input case III' in out_b
+
+
+def _set_parameters(rig, **values):
+    """Set the node's parameters through its set_parameters service, as ``ros2 param set``:
+    a list of (successful, reason) per parameter."""
+    from rcl_interfaces.srv import SetParameters
+    client = rig.io.create_client(SetParameters, f'{rig.node.get_fully_qualified_name()}/set_parameters')
+    assert rig.spin_until(client.service_is_ready, 5.0)
+    future = client.call_async(SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+    assert rig.spin_until(future.done, 5.0)
+    rig.io.destroy_client(client)
+    return [(r.successful, r.reason) for r in future.result().results]
+
+
+def test_runtime_parameters_are_validated_and_applied_start_up_ones_refused(rig):
+    for k in range(3):
+        assert rig.sample(k)
+    # start-up only: refused with a reason, the estimator stays
+    # start-up only: refused with a reason (declared read-only; a value given at start-up by
+    # the node's callback), the estimator stays
+    [(ok, reason)] = _set_parameters(rig, estimator='ukf')
+    assert not ok and 'read-only parameter: estimator' in reason
+    assert rig.node.get_parameter('estimator').value == 'hybrid'
+    [(ok, reason)] = _set_parameters(rig, marker_rate_hz=5.0)
+    assert not ok and 'marker_rate_hz: read at start-up only' in reason
+    # a runtime parameter with a bad value: refused with the validation's one line
+    [(ok, reason)] = _set_parameters(rig, grf_timeout_s=-5.0)
+    assert not ok and "'grf_timeout_s'" in reason and '> 0' in reason
+    assert rig.node.config.sync.timeouts['grf'] == 0.05
+    # a good one: applied to the running node (a force plate's own frame from now on)
+    assert _set_parameters(rig, grf_frame_id='plate', grf_timeout_s=0.2) == [(True, '')] * 2
+    assert rig.node.config.sync.timeouts['grf'] == 0.2
+    assert rig.node.get_parameter('grf_frame_id').value == 'plate'
+    assert rig.sample(3, grf=650.0, grf_frame='ankle')
+    assert rig.sample(4, grf=660.0, grf_frame='plate')
+    assert rig.spin_until(lambda: len(rig.wrenches) == 5, 2.0)
+    assert [w.wrench.force.z for w in rig.wrenches[-2:]] == [-1.0, 660.0]
+    assert rig.node._assembler.rejected['grf'] == 1
+    assert 'plate' in rig.node._assembler.last_reason['grf']

@@ -179,7 +179,7 @@ def test_synthetic_c3d_and_partial_ik(lab, tmp_path, capsys):
     assert swing.sum() > 50 and np.all(grf['force_z'][swing] == 0)
     assert tg.max() < STRIKE2 and stamps_s(bag.get(c.GRF_TRUTH), bag).max() + start < STRIKE2
     mid = (tg > STRIKE + 0.1) & (tg < OFF - 0.1)
-    assert np.abs(grf['torque_y'][mid] / grf['force_z'][mid] - (cop_x - ankle_x)[mid]).max() < 0.005
+    assert np.abs(-grf['torque_y'][mid] / grf['force_z'][mid] - (cop_x - ankle_x)[mid]).max() < 0.005
     # /imu: acc_z = g + the pelvis' vertical acceleration; gyro = d/dt of the truth
     a = align_to_imu(bag)
     ti = a.stamp_ns / 1e9 - a.stamp_ns[0] / 1e9 + start

@@ -27,7 +27,8 @@ JAZZY = get_typestore(Stores.ROS2_JAZZY)
 T = JAZZY.types
 START = 1_700_000_000 * 10**9
 SCRIPT = str(Path(sys.executable).with_name('ankle_replay'))
-ESTIMATE_TOPICS = (COVARIANCE_TOPIC, c.ANKLE_ESTIMATE, c.GRF_ESTIMATE)
+ESTIMATE_TOPICS = (COVARIANCE_TOPIC, c.ANKLE_ESTIMATE, c.GRF_ESTIMATE, c.ANKLE_ESTIMATE_STD,
+                   c.GRF_ESTIMATE_STD)
 
 
 @pytest.fixture(scope='module')
@@ -137,7 +138,7 @@ def write_foreign_bag(path, trial, storage=StoragePlugin.MCAP, version=9, namesp
             if trial.grf_published[k]:
                 wrench = T['geometry_msgs/msg/Wrench'](
                     T['geometry_msgs/msg/Vector3'](trial.grf_x[k], 0.0, trial.grf_z[k]),
-                    T['geometry_msgs/msg/Vector3'](0.0, trial.grf_torque_y[k], 0.0))
+                    T['geometry_msgs/msg/Vector3'](0.0, c.GRF_TORQUE_Y_SIGN * trial.grf_torque_y[k], 0.0))
                 put(ns + c.GRF, k, T['geometry_msgs/msg/WrenchStamped'](
                     _header(s, c.GRF_FRAME), wrench), 'geometry_msgs/msg/WrenchStamped')
             if trial.knee_published[k]:
@@ -157,7 +158,7 @@ def write_foreign_bag(path, trial, storage=StoragePlugin.MCAP, version=9, namesp
                 wrench = T['geometry_msgs/msg/Wrench'](
                     T['geometry_msgs/msg/Vector3'](0.0, 0.0, -trial.grf_z_true[k] if corrupt_truth
                                                    else trial.grf_z_true[k]),
-                    T['geometry_msgs/msg/Vector3'](0.0, trial.grf_torque_true[k], 0.0))
+                    T['geometry_msgs/msg/Vector3'](0.0, c.GRF_TORQUE_Y_SIGN * trial.grf_torque_true[k], 0.0))
                 put(ns + c.GRF_TRUTH, k, T['geometry_msgs/msg/WrenchStamped'](
                     _header(s, c.GRF_FRAME), wrench), 'geometry_msgs/msg/WrenchStamped')
             if extra_topics and k % 100 == 0:
@@ -467,3 +468,23 @@ def test_messages_logged_after_the_wait_are_fused_by_their_stamps(trial, baselin
             assert error < 1e-6
         else:
             assert error > 50.0
+
+
+def test_grf_and_grf_estimate_torque_y_share_the_rep103_sign(trial, own_bag, baseline):
+    """/grf torque.y and /grf/estimate torque.y: one convention, REP 103's right-hand rule about
+    y (to the left), so the forefoot load of push-off (centre of pressure ahead of the ankle)
+    is a negative torque.y in both."""
+    from ankle_estimator.io.bags import read_sensor_bag
+    grf = read_sensor_bag(own_bag).get(c.GRF)
+    wrench = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m.wrench
+              for _, m in baseline[c.GRF_ESTIMATE]}
+    stance = grf['force_z'] > 300.0
+    measured = grf['torque_y'][stance]
+    estimated = np.array([wrench[s].torque.y for s in grf.stamp_ns[stance]])
+    assert np.corrcoef(measured, estimated)[0, 1] > 0.99
+    # the simulator's centre of pressure (r_COP, forward positive) 8 cm or more ahead of the ankle
+    published = np.asarray(trial.grf_published, bool)
+    cop = (trial.grf_torque_true / np.maximum(trial.grf_z_true, 1.0))[published][stance]
+    forefoot = cop > 0.08
+    assert forefoot.sum() > 50
+    assert np.all(measured[forefoot] < 0) and np.all(estimated[forefoot] < 0)

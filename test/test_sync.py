@@ -31,7 +31,8 @@ def test_all_sensors_with_the_same_stamp_are_fused():
     feed_all(a, T0)
     m = imu(a, T0)
     assert (m.stamp, m.gyro_y, m.acc_z) == (T0, 0.5, 9.8)
-    assert (m.grf_z, m.grf_x, m.grf_torque_y) == GRF
+    # /grf torque.y is REP 103 (plantarflexing +), the Measurement's moment dorsiflexing +
+    assert (m.grf_z, m.grf_x, m.grf_torque_y) == (GRF[0], GRF[1], -GRF[2])
     assert m.knee == 0.3
     np.testing.assert_allclose(m.emg, EMG)
 

@@ -48,7 +48,8 @@ from typing import Dict, FrozenSet, Optional, Tuple
 
 import numpy as np
 
-from ankle_estimator.contract import CASE_SENSORS, EMG_MUSCLES, GRF_FRAME, IMU_FRAME, INPUT_CASES, KNEE_JOINT
+from ankle_estimator.contract import (CASE_SENSORS, EMG_MUSCLES, GRF_FRAME, GRF_TORQUE_Y_SIGN,
+                                      IMU_FRAME, INPUT_CASES, KNEE_JOINT)
 from ankle_estimator.interface import Measurement
 
 SENSORS = ('grf', 'knee', 'emg')
@@ -174,6 +175,18 @@ class MeasurementAssembler:
         self.resets = 0
         self.jumped = False   # set by on_imu: the returned sample starts a new timeline
 
+    def reconfigure(self, config: SyncConfig) -> None:
+        """Use ``config`` from the next message on (timeouts, tolerances, hold, stamp checks,
+        frames), keeping the queued values and rates; its sensors must be the same."""
+        if tuple(config.enabled) != tuple(self.config.enabled):
+            raise ValueError(f'reconfigure: sensors {config.enabled} differ from '
+                             f'{self.config.enabled}')
+        self.config = config
+        for name, channel in self._channels.items():
+            channel.timeout = config.timeouts[name]
+            channel.allowance = config.emg_tolerance_s if name == 'emg' else config.tolerance_s
+            channel.hold = name in config.hold
+
     # ------------------------------------------------------------------ other sensors
     def feed(self, sensor: str, stamp: Optional[float], values, frame_id: Optional[str] = None,
              now: Optional[float] = None) -> bool:
@@ -261,8 +274,8 @@ class MeasurementAssembler:
             channel.update_timeout(stamp)
             if value is None:
                 continue
-            if name == 'grf':
-                m.grf_z, m.grf_x, m.grf_torque_y = value
+            if name == 'grf':       # torque.y (REP 103) -> the GRF moment, dorsiflexing +
+                m.grf_z, m.grf_x, m.grf_torque_y = value[0], value[1], GRF_TORQUE_Y_SIGN * value[2]
             elif name == 'knee':
                 m.knee = value
             else:

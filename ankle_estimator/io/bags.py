@@ -505,6 +505,8 @@ def align_to_imu(bag: BagData, tolerance_s: Optional[float] = None) -> Aligned:
             column = np.full(shape, np.nan)
             if series is not None:
                 column[have] = series[src][index[have]]
+            if src == 'torque_y':        # the message's REP 103 sign -> dorsiflexing positive
+                column *= c.GRF_TORQUE_Y_SIGN
             values[name] = column
     return Aligned(imu.stamp_ns.copy(), values, present)
 

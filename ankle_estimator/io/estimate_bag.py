@@ -3,8 +3,9 @@
 Topics and messages are those the node publishes (see :mod:`ankle_estimator.contract`):
 ``/ankle/estimate`` JointState ``["ankle"]`` (position theta [rad], velocity theta_dot [rad/s],
 effort torque [N m]), ``/grf/estimate`` WrenchStamped frame ``ankle`` (force.z = F_z [N],
-torque.y = GRF moment about the ankle [N m]), the 3x3 covariance over [theta, theta_dot, F_z] and
-``/diagnostics``. Every estimate carries the header stamp of its IMU sample and is logged at that
+torque.y = the ankle torque, REP 103 sign as /grf), their standard deviations (``/ankle/estimate/std``
+JointState: position, velocity; ``/grf/estimate/std`` WrenchStamped: force.z), the 3x3 covariance
+over [theta, theta_dot, F_z] (``/ankle/estimate/covariance``, header-less) and ``/diagnostics``. Every estimate carries the header stamp of its IMU sample and is logged at that
 sample's log time.
 
 The fixed-layout messages are packed all at once with :class:`~ankle_estimator.io.cdr_layout.
@@ -56,13 +57,16 @@ OUTPUT_TYPES = {
     contract.ANKLE_ESTIMATE: 'sensor_msgs/msg/JointState',
     contract.GRF_ESTIMATE: 'geometry_msgs/msg/WrenchStamped',
     COVARIANCE_TOPIC: 'std_msgs/msg/Float64MultiArray',
+    contract.ANKLE_ESTIMATE_STD: 'sensor_msgs/msg/JointState',
+    contract.GRF_ESTIMATE_STD: 'geometry_msgs/msg/WrenchStamped',
     DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
 }
 
 
 def _templates(typestore) -> dict:
     """One message per fixed-layout output topic, shaped like every message it will carry, in
-    the order the node publishes them for one estimate (covariance, joint state, wrench)."""
+    the order the node publishes them for one estimate (covariance, joint state, wrench, their
+    standard deviations)."""
     t = typestore.types
     header = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
                                       frame_id='')
@@ -80,12 +84,19 @@ def _templates(typestore) -> dict:
             header=header, name=[contract.ANKLE_JOINT], position=one, velocity=one, effort=one),
         contract.GRF_ESTIMATE: t['geometry_msgs/msg/WrenchStamped'](
             header=grf_header, wrench=t['geometry_msgs/msg/Wrench'](force=zero3, torque=zero3)),
+        contract.ANKLE_ESTIMATE_STD: t['sensor_msgs/msg/JointState'](
+            header=header, name=[contract.ANKLE_JOINT], position=one, velocity=one,
+            effort=np.zeros(0)),
+        contract.GRF_ESTIMATE_STD: t['geometry_msgs/msg/WrenchStamped'](
+            header=grf_header, wrench=t['geometry_msgs/msg/Wrench'](force=zero3, torque=zero3)),
     }
 
 
 def _columns(series: 'EstimateSeries') -> dict:
     """Leaf values of every fixed-layout output topic, one row per IMU sample."""
     stamp = {'header.stamp.sec': series.stamp_sec, 'header.stamp.nanosec': series.stamp_nanosec}
+    cov = np.asarray(series.covariance, float).reshape(len(series), 3, 3)
+    std = np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))
     return {
         contract.ANKLE_ESTIMATE: {**stamp, 'position': series.theta[:, None],
                                   'velocity': series.theta_dot[:, None],
@@ -93,6 +104,8 @@ def _columns(series: 'EstimateSeries') -> dict:
         contract.GRF_ESTIMATE: {**stamp, 'wrench.force.z': series.grf_z,
                                 'wrench.torque.y': series.torque},
         COVARIANCE_TOPIC: {'data': np.asarray(series.covariance, float).reshape(len(series), 9)},
+        contract.ANKLE_ESTIMATE_STD: {**stamp, 'position': std[:, :1], 'velocity': std[:, 1:2]},
+        contract.GRF_ESTIMATE_STD: {**stamp, 'wrench.force.z': std[:, 2]},
     }
 
 

@@ -12,14 +12,16 @@ its ``*_published`` mask is True; truth topics at every sample, or where ``truth
 * ``/imu`` Imu, frame ``imu``: ``angular_velocity = (0, gyro_y, 0)``, ``linear_acceleration =
   (0, 0, acc_z)``, covariances ``diag(sigma^2)`` from ``trial.noise_std['gyro'|'acc']`` (0 when
   the trial has no noise), orientation identity with ``orientation_covariance[0] = -1``.
-* ``/grf`` WrenchStamped, frame ``ankle``: ``force = (grf_x, 0, grf_z)``, ``torque = (0, grf_torque_y, 0)``.
+* ``/grf`` WrenchStamped, frame ``ankle``: ``force = (grf_x, 0, grf_z)``, ``torque = (0,
+  -grf_torque_y, 0)`` (``contract.GRF_TORQUE_Y_SIGN``: the trial's moment is dorsiflexing
+  positive, the message's REP 103).
 * ``/knee/joint_states`` JointState ``name=['knee']``, ``position=[knee]`` (no velocity, effort).
 * ``/emg`` Float32MultiArray, one dimension labelled ``TA,GAS,BF,VL`` (size 4), ``data = emg[k]``.
   It has no header: its log time is the sample's, and readers give it the stamp of the ``/imu``
   message logged with it.
 * ``/ankle/ground_truth`` JointState ``name=['ankle']``: ``[theta], [theta_dot], [ankle_moment]``.
 * ``/grf/ground_truth`` WrenchStamped, frame ``ankle``: ``force = (grf_x_true or 0, 0,
-  grf_z_true)``, ``torque.y = grf_torque_true``.
+  grf_z_true)``, ``torque.y = -grf_torque_true``.
 """
 from dataclasses import dataclass
 from functools import lru_cache
@@ -123,7 +125,7 @@ def trial_rows(trial, start_ns: int, truth: bool = True) -> list:
     columns = {   # per-sample values
         c.IMU: {'angular_velocity.y': trial.gyro_y, 'linear_acceleration.z': trial.acc_z},
         c.GRF: {'wrench.force.z': trial.grf_z, 'wrench.force.x': trial.grf_x,
-                'wrench.torque.y': trial.grf_torque_y},
+                'wrench.torque.y': c.GRF_TORQUE_Y_SIGN * trial.grf_torque_y},
         c.KNEE: {'position': trial.knee},
         c.EMG: {'data': trial.emg},
     }
@@ -136,7 +138,7 @@ def trial_rows(trial, start_ns: int, truth: bool = True) -> list:
         columns[c.ANKLE_TRUTH] = {'position': trial.theta, 'velocity': trial.theta_dot,
                                   'effort': trial.ankle_moment}
         columns[c.GRF_TRUTH] = {'wrench.force.z': trial.grf_z_true,
-                                'wrench.torque.y': trial.grf_torque_true}
+                                'wrench.torque.y': c.GRF_TORQUE_Y_SIGN * trial.grf_torque_true}
         if getattr(trial, 'grf_x_true', None) is not None:
             columns[c.GRF_TRUTH]['wrench.force.x'] = trial.grf_x_true
         for topic, name in ((c.ANKLE_TRUTH, 'truth_published'), (c.GRF_TRUTH, 'grf_truth_published')):

@@ -3,7 +3,7 @@
 
 Panels: ankle angle (bag truth; the source IK's angle and the knee's), ankle angular velocity
 (/imu gyro vs d/dt of the truth), vertical GRF / body weight (/grf vs the raw plates or
-OpenSim loads), r_COP = torque.y / force.z, /imu acc_z, and the EMG when the bag has it.
+OpenSim loads), r_COP = -torque.y / force.z (REP 103), /imu acc_z, and the EMG when the bag has it.
 """
 import sys
 from pathlib import Path
@@ -69,7 +69,8 @@ def plot_bag(bag, png, dpi: int = 100) -> Path:
     if grf is not None:
         ax[2].plot(tt(grf), grf['force_z'] / weight, '.', ms=2, label='/grf F_z')
         loaded = grf['force_z'] > 0.05 * weight
-        ax[3].plot(tt(grf)[loaded], grf['torque_y'][loaded] / grf['force_z'][loaded], '.', ms=2)
+        ax[3].plot(tt(grf)[loaded], c.GRF_TORQUE_Y_SIGN * grf['torque_y'][loaded]
+                   / grf['force_z'][loaded], '.', ms=2)
     if grf_truth is not None:
         ax[2].plot(tt(grf_truth), np.full(len(grf_truth), -0.1), '|', ms=3, color='tab:red',
                    label='truth valid')

@@ -7,7 +7,8 @@ through the estimator that :func:`ankle_estimator.core.factory.make_estimator` b
 
 Subscribes (relative names, sensor-data QoS): ``imu``, ``grf``, ``knee/joint_states``, ``emg``
 (only the sensors of the input case). Publishes (reliable): ``ankle/estimate``,
-``grf/estimate``, ``ankle/estimate/covariance`` (see :mod:`ankle_estimator.ros.convert`),
+``grf/estimate``, their standard deviations ``ankle/estimate/std`` and ``grf/estimate/std``,
+``ankle/estimate/covariance`` (see :mod:`ankle_estimator.ros.convert`),
 ``ankle/markers`` (visualization_msgs/MarkerArray) and ``/diagnostics``.
 
 An IMU sample is held until the other sensors due at its stamp have arrived, at most
@@ -27,6 +28,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import yaml
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
@@ -35,8 +37,8 @@ from visualization_msgs.msg import MarkerArray
 from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.interface import estimate_is_finite, health_values, one_line
 from ankle_estimator.ros.markers import LegGeometry
-from ankle_estimator.nodes.params import (DEFAULTS, load_node_config, parameter_table,
-                                         unknown_parameters)
+from ankle_estimator.nodes.params import (DEFAULTS, RUNTIME_PARAMETERS, ConfigError,
+                                         load_node_config, parameter_table, unknown_parameters)
 from ankle_estimator.ros.runtime import init_ros, make_executor
 from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
@@ -77,7 +79,8 @@ class HybridNode(Node):
                          **node_kwargs)
         for name, default in DEFAULTS.items():
             if not self.has_parameter(name):
-                self.declare_parameter(name, default)
+                self.declare_parameter(name, default, ParameterDescriptor(
+                    read_only=name not in RUNTIME_PARAMETERS))
         values = {n: p.value for n, p in self.get_parameters_by_prefix('').items()}
         unknown = unknown_parameters(values)
         if unknown:
@@ -92,6 +95,9 @@ class HybridNode(Node):
         self._pub_wrench = self.create_publisher(WrenchStamped, 'grf/estimate', OUTPUT_QOS)
         self._pub_cov = self.create_publisher(Float64MultiArray, 'ankle/estimate/covariance',
                                               OUTPUT_QOS)
+        self._pub_joint_std = self.create_publisher(JointState, 'ankle/estimate/std', OUTPUT_QOS)
+        self._pub_wrench_std = self.create_publisher(WrenchStamped, 'grf/estimate/std',
+                                                     OUTPUT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # --- state and statistics
         self._pending = None              # IMU sample (read_imu) waiting for the sensors due
@@ -126,10 +132,35 @@ class HybridNode(Node):
                                        LegGeometry.from_height(cfg.body_height_m))
             self._pub_markers = self.create_publisher(MarkerArray, 'ankle/markers', 5)
             self.create_timer(1.0 / cfg.marker_rate_hz, self._publish_markers)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'estimator {self._estimator.name}, input case {cfg.input_case} '
             f'(sensors imu, {", ".join(cfg.sync.enabled)}); '
             f'publishing {self.resolve_topic_name("ankle/estimate")}')
+
+    # ------------------------------------------------------------------ parameters at run time
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """Validate and apply a change of the :data:`RUNTIME_PARAMETERS` (all or nothing); refuse
+        the start-up-only ones with a reason."""
+        fixed = [p.name for p in parameters if p.name not in RUNTIME_PARAMETERS
+                 and p.name != 'use_sim_time']
+        if fixed:
+            return SetParametersResult(successful=False, reason=(
+                f'{", ".join(fixed)}: read at start-up only; restart the node to change '
+                f'(settable at run time: {", ".join(sorted(RUNTIME_PARAMETERS))})'))
+        values = {n: p.value for n, p in self.get_parameters_by_prefix('').items()}
+        values.update({p.name: p.value for p in parameters})
+        try:
+            config = load_node_config(values)
+        except ConfigError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self._assembler.reconfigure(config.sync)
+        self.config = config
+        self._sim_time = values.get('use_sim_time', self._sim_time)
+        self._wait_timer.timer_period_ns = int(max(config.max_wait_s, 1e-6) * 1e9)
+        self.get_logger().info('parameters set: ' + ', '.join(
+            f'{p.name}={p.value!r}' for p in parameters))
+        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
     def _now(self) -> float:
@@ -229,6 +260,8 @@ class HybridNode(Node):
         self._pub_cov.publish(out.covariance)
         self._pub_joint.publish(out.joint)
         self._pub_wrench.publish(out.wrench)
+        self._pub_joint_std.publish(out.joint_std)
+        self._pub_wrench_std.publish(out.wrench_std)
         self._published += 1
         self._last_estimate = est
         t3 = time.perf_counter_ns()

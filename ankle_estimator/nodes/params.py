@@ -66,6 +66,13 @@ PARAMETERS = (
           '(SingleThreadedExecutor)', choices=EXECUTORS),
 )
 DEFAULTS = {p.name: p.default for p in PARAMETERS}
+#: What hybrid_node applies while it runs (``set_parameters``, ``ros2 param set``): how samples
+#: are matched and validated. Every other parameter (the estimator, its model and ``filter.*``,
+#: publishers, timers) is read at start-up only; changing it is refused with a reason.
+RUNTIME_PARAMETERS = frozenset({
+    'imu_timeout_s', 'grf_timeout_s', 'knee_timeout_s', 'emg_timeout_s', 'hold_sensors',
+    'sync_tolerance_s', 'emg_tolerance_s', 'max_wait_s', 'max_future_s', 'time_jump_s',
+    'max_gap_s', 'imu_frame_id', 'grf_frame_id'})
 #: Parameters every rclpy node has; never reported as unknown.
 ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
@@ -158,7 +165,8 @@ def parameter_table() -> str:
     rows = ['| parameter | default | meaning |', '|---|---|---|']
     for p in PARAMETERS:
         allowed = ' (' + ' \\| '.join(p.choices) + ')' if p.choices else ''
-        rows.append(f'| `{p.name}` | `{p.default!r}` | {p.help}{allowed} |')
+        runtime = ' (settable at run time)' if p.name in RUNTIME_PARAMETERS else ''
+        rows.append(f'| `{p.name}` | `{p.default!r}` | {p.help}{allowed}{runtime} |')
     rows.append(f'| `{ESTIMATOR_PREFIX}*` | – | passed to the estimator '
                 '(e.g. `filter.alpha`, see FilterConfig) |')
     return '\n'.join(rows)

@@ -7,11 +7,15 @@ Outputs (one of each estimate message per IMU sample, stamped with that sample's
   theta_dot [rad/s], effort ankle torque [N m];
 * ``grf/estimate`` geometry_msgs/WrenchStamped, frame ``ankle``: ``force.z`` F_z [N],
   ``torque.y`` ankle torque [N m] (the GRF moment about the ankle);
-* ``ankle/estimate/covariance`` std_msgs/Float64MultiArray: the 3x3 covariance over
-  [theta, theta_dot, F_z] row-major, layout ``dim = [row (size 3, stride 9), col (3, 3)]``. It
-  has no header: it is published right before its ``ankle/estimate``, one per estimate, so the
-  k-th covariance belongs to the k-th estimate.
+* ``ankle/estimate/std`` JointState and ``grf/estimate/std`` WrenchStamped: the standard
+  deviations of theta, theta_dot (position, velocity; effort empty) and of F_z (force.z), with
+  the same header as their estimate message;
+* ``ankle/estimate/covariance`` std_msgs/Float64MultiArray (kept for compatibility and for the
+  cross terms): the 3x3 covariance over [theta, theta_dot, F_z] row-major, layout ``dim =
+  [row (size 3, stride 9), col (3, 3)]``. It has no header: it is published right before its
+  ``ankle/estimate``, one per estimate, so the k-th covariance belongs to the k-th estimate.
 """
+import math
 from struct import unpack_from
 from typing import Dict, Iterable, Optional, Tuple
 
@@ -143,6 +147,9 @@ class EstimateMessages:
                                 effort=[0.0])
         self.wrench = WrenchStamped()
         self.wrench.header.frame_id = contract.GRF_FRAME
+        self.joint_std = JointState(name=[contract.ANKLE_JOINT], position=[0.0], velocity=[0.0])
+        self.wrench_std = WrenchStamped()
+        self.wrench_std.header.frame_id = contract.GRF_FRAME
         self.covariance = Float64MultiArray(
             layout=MultiArrayLayout(dim=[MultiArrayDimension(label='row', size=3, stride=9),
                                          MultiArrayDimension(label='col', size=3, stride=3)],
@@ -151,9 +158,13 @@ class EstimateMessages:
 
     def fill(self, est: Estimate, sec: int, nanosec: int) -> None:
         """Write ``est`` with header stamp ``sec``, ``nanosec`` (the IMU sample's)."""
-        j, w = self.joint, self.wrench
-        j.header.stamp.sec = w.header.stamp.sec = sec
+        j, w, js, ws = self.joint, self.wrench, self.joint_std, self.wrench_std
+        j.header.stamp.sec = w.header.stamp.sec = js.header.stamp.sec = ws.header.stamp.sec = sec
         j.header.stamp.nanosec = w.header.stamp.nanosec = nanosec
+        js.header.stamp.nanosec = ws.header.stamp.nanosec = nanosec
+        cov = est.covariance
+        js.position[0], js.velocity[0], ws.wrench.force.z = (
+            math.sqrt(max(float(cov[i, i]), 0.0)) for i in range(3))
         j.position[0] = est.theta
         j.velocity[0] = est.theta_dot
         j.effort[0] = est.torque
@@ -197,7 +208,7 @@ class LegMarkers:
             m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts[part]]
         arrow = markers[3]
         arrow.header.stamp = stamp
-        r_cop = centre_of_pressure(est.torque, est.grf_z)
+        r_cop = centre_of_pressure(-est.torque, est.grf_z)   # GRF moment ~ -ankle torque
         if r_cop is None:
             arrow.action = Marker.DELETE
         else:

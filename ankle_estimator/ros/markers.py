@@ -4,7 +4,8 @@ Drawn in the shank (ankle) frame, x forward, z up along the shank, ankle joint a
 the shank goes up to the knee; the thigh leans forward from the knee by the knee flexion (90 deg
 = horizontal, as when sitting); the foot is a triangle ankle-heel-toe rotated by the ankle angle
 theta (dorsiflexion positive lifts the toe). The GRF arrow starts at the centre of pressure on
-the sole, ``r_cop = torque / F_z`` ahead of the ankle, and points along +z with a length
+the sole, ``r_cop = M / F_z`` ahead of the ankle (M the GRF moment about the ankle, dorsiflexing
+positive, which the estimated ankle torque balances: M ~ -torque), and points along +z with a length
 proportional to F_z. Segment lengths are fractions of the body height (Winter, *Biomechanics and
 Motor Control of Human Movement*, 4th ed., 2009, Fig. 4.1): thigh 0.245 H, shank 0.246 H, foot
 length 0.152 H, ankle height 0.039 H; the heel is placed a quarter of the foot length behind the
@@ -43,7 +44,8 @@ def _rotate(theta: float, x: float, z: float) -> Tuple[float, float]:
 
 
 def centre_of_pressure(torque: float, grf_z: float) -> Optional[float]:
-    """Lever arm r_COP = torque / F_z [m] ahead of the ankle, None while unloaded."""
+    """Lever arm r_COP = torque / F_z [m] ahead of the ankle, None while unloaded; ``torque``
+    the GRF moment about the ankle [N m], dorsiflexing positive."""
     if not (math.isfinite(torque) and math.isfinite(grf_z)) or grf_z < MIN_LOAD_N:
         return None
     return torque / grf_z
