@@ -238,7 +238,7 @@ def test_bad_messages_are_rejected_counted_and_never_stop_the_node(rig):
     assert int(rig.status('imu')['rejected']) == 2
 
 
-def test_a_sensor_that_stops_is_left_out_reported_and_used_again(rig):
+def test_a_sensor_that_stops_is_left_out_reported_and_used_again(rig, capfd):
     k = 0
     for _ in range(20):
         assert rig.sample(k)
@@ -258,6 +258,10 @@ def test_a_sensor_that_stops_is_left_out_reported_and_used_again(rig):
     # (each first sample after a start or a return may miss its own reading: it arrives with
     # or after the IMU message, and the sensor is waited for only while it is live)
     assert fz[1:20] == [700.0] * 19 and fz[20:100] == [None] * 80 and fz[101:] == [700.0] * 19
+    # and the console says so: a warning naming the topic when it times out, a line when back
+    err = capfd.readouterr().err
+    assert err.count('grf timed out') == 1 and 'on /grf; estimating without it' in err
+    assert err.count('grf is back after 0.0') == 1
 
 
 def test_with_only_the_imu_the_node_keeps_publishing(rig):
@@ -549,3 +553,27 @@ def test_runtime_parameters_are_validated_and_applied_start_up_ones_refused(rig)
     assert [w.wrench.force.z for w in rig.wrenches[-2:]] == [-1.0, 660.0]
     assert rig.node._assembler.rejected['grf'] == 1
     assert 'plate' in rig.node._assembler.last_reason['grf']
+
+
+def test_console_warns_about_a_silent_imu_topic_and_sums_up_at_shutdown():
+    """No IMU publisher (a wrong topic name): a warning naming the topic within a few seconds;
+    SIGINT: a one-line summary, exit code 0."""
+    node = _start_node(74, '-p', 'input_case:=III', '-r', 'imu:=/wrong/imu')
+    try:
+        lines, end = [], time.monotonic() + 30.0
+        while time.monotonic() < end and not any('no imu message' in x for x in lines):
+            lines.append(node.stdout.readline())
+        node.send_signal(signal.SIGINT)
+        rest, _ = node.communicate(timeout=20)
+    finally:
+        if node.poll() is None:
+            node.kill()
+            node.communicate()
+    out = ''.join(lines) + rest
+    assert node.returncode == 0, out
+    warning = [x for x in out.splitlines() if 'no imu message' in x]
+    assert len(warning) == 1 and '[WARN]' in warning[0] and 'on /wrong/imu in 3 s' in warning[0]
+    assert 'no grf message on /grf' in out and 'no knee message on /knee/joint_states' in out
+    summary = [x for x in out.splitlines() if 'stopping:' in x]
+    assert len(summary) == 1 and '0 IMU samples, 0 estimates published, 0 skipped' in summary[0]
+    assert 'rejected messages: imu 0, grf 0, knee 0' in summary[0]

@@ -272,10 +272,14 @@ def test_killed_recorder_leaves_a_partial_bag_readable_up_to_the_break(tmp_path)
 
 @pytest.mark.ros
 def test_recorder_stops_after_duration_and_refuses_an_existing_bag(tmp_path):
+    """Nothing publishes: the (empty) bag is complete, a warning says it recorded nothing and
+    the exit code is 1."""
     cmd = [BIN / 'ankle_record', tmp_path / 'bag', '--duration', '1']
     start = time.monotonic()
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=30, env=ros_env(45))
-    assert out.returncode == 0 and time.monotonic() - start < 15, out.stderr
+    assert out.returncode == 1 and time.monotonic() - start < 15, out.stderr
+    warning = [line for line in out.stderr.splitlines() if 'warning' in line]
+    assert len(warning) == 1 and 'recorded nothing' in warning[0] and '/imu' in warning[0]
     assert (tmp_path / 'bag' / 'metadata.yaml').is_file() and not (tmp_path / 'bag.partial').exists()
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=30, env=ros_env(45))
     assert out.returncode == 2 and out.stderr.count('\n') == 1 and 'exists' in out.stderr

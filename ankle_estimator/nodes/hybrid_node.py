@@ -65,6 +65,7 @@ SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
 OUTPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST, depth=50)
 TOPICS = {'imu': 'imu', 'grf': 'grf', 'knee': 'knee/joint_states', 'emg': 'emg'}
+NO_INPUT_WARNING_S = 3.0      # warn when a subscribed topic has had no message this long [s]
 MSG_TYPES = {'imu': Imu, 'grf': WrenchStamped, 'knee': JointState, 'emg': Float32MultiArray}
 #: The decoders of the stamped sensor messages: raw CDR -> (sec, nanosec, values, frame_id).
 _STAMPED_READERS = {'grf': read_grf, 'knee': read_joint_state}
@@ -118,12 +119,15 @@ class HybridNode(Node):
         self._last_diagnostics = -math.inf
         self._rate_counts = {}
         self._rate_time = time.monotonic()
+        self._sensor_live = {s: False for s in cfg.sync.enabled}   # at the last IMU sample
+        self._sensor_lost = {}            # sensor -> stamp [s] of the sample it timed out at
         # --- inputs, only the sensors the input case uses
         self.create_subscription(Imu, TOPICS['imu'], self._on_imu, SENSOR_QOS, raw=True)
         for sensor in cfg.sync.enabled:
             self.create_subscription(MSG_TYPES[sensor], TOPICS[sensor],
                                      functools.partial(self._on_sensor, sensor), SENSOR_QOS,
                                      raw=True)
+        self._input_check = self.create_timer(NO_INPUT_WARNING_S, self._warn_missing_inputs)
         self._wait_timer = self.create_timer(max(cfg.max_wait_s, 1e-6), self._on_wait_timeout)
         self._wait_timer.cancel()
         self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics)
@@ -247,6 +251,7 @@ class HybridNode(Node):
             self._reset_estimator()
         if m.knee is not None:
             self._last_knee = m.knee
+        self._report_sensor_changes(stamp)
         c1, t1 = time.thread_time_ns(), time.perf_counter_ns()
         est = self._estimator.step(m)
         t2, c2 = time.perf_counter_ns(), time.thread_time_ns()
@@ -270,6 +275,53 @@ class HybridNode(Node):
         self._proc_stats.record_ns(t3 - t0)
         if not self._sim_time:
             self._lat_stats.record_ns(max(time.time_ns() - (sec * 1_000_000_000 + nanosec), 0))
+
+    # ------------------------------------------------------------------ console messages
+    def _warn_missing_inputs(self):
+        """Once, NO_INPUT_WARNING_S after start: warn about subscribed topics without a message
+        (a wrong topic name, namespace or QoS)."""
+        self._input_check.cancel()
+        report = self._assembler.report()
+        for sensor in ('imu',) + tuple(self.config.sync.enabled):
+            if report[sensor].get('received', 0) == 0:
+                topic = self.resolve_topic_name(TOPICS[sensor])
+                publishers = self.count_publishers(topic)
+                self.get_logger().warning(
+                    f'no {sensor} message on {topic} in {NO_INPUT_WARNING_S:g} s '
+                    f'({publishers} publisher(s)): check the topic name (-r {TOPICS[sensor]}:=...),'
+                    f' the namespace and the QoS' + ('; nothing is estimated without it'
+                                                     if sensor == 'imu' else ''))
+
+    def _report_sensor_changes(self, stamp: float):
+        """Log a sensor that timed out (warning) or came back / started (info) at this sample."""
+        for sensor, was_live in self._sensor_live.items():
+            live = not self._assembler.timed_out(sensor)
+            if live == was_live:
+                continue
+            self._sensor_live[sensor] = live
+            timeout = self.config.sync.timeouts[sensor]
+            if not live:
+                self._sensor_lost[sensor] = stamp
+                self.get_logger().warning(
+                    f'{sensor} timed out: nothing newer than {timeout:g} s ({sensor}_timeout_s) '
+                    f'on {self.resolve_topic_name(TOPICS[sensor])}; estimating without it')
+            elif sensor in self._sensor_lost:
+                self.get_logger().info(f'{sensor} is back after '
+                                       f'{stamp - self._sensor_lost.pop(sensor):.2f} s')
+            else:
+                self.get_logger().info(f'receiving {sensor} on '
+                                       f'{self.resolve_topic_name(TOPICS[sensor])}')
+
+    def summary(self) -> str:
+        """One line for the end of a run: samples, estimates, resets, rejected messages."""
+        report = self._assembler.report()
+        resets = (self._node_resets + self._estimator_resets
+                  + int(health_values(self._estimator).get('resets', 0)))
+        rejected = ', '.join(f'{s} {report[s]["rejected"]}' for s in report
+                             if 'rejected' in report[s])
+        return (f'{report["imu"]["received"]} IMU samples, {self._published} estimates published, '
+                f'{self._skipped} skipped, {resets} filter resets, {self._errors} callback errors; '
+                f'rejected messages: {rejected}')
 
     def warn_unmatched_params_files(self, params_files: Dict[str, dict]) -> None:
         """Warn about a ``--params-file`` ({path: its content}) with no section for this node
@@ -405,6 +457,7 @@ def main(argv=None) -> int:
         executor = make_executor(node, kind=node.config.executor)
         while not stop:
             executor.spin_once(timeout_sec=0.1)
+        node.get_logger().info(f'stopping: {node.summary()}')
         executor.shutdown()
         node.destroy_node()
         return 0

@@ -24,7 +24,9 @@ def parse_args(argv):
     parser = argparse.ArgumentParser(
         prog='ankle_record', description='Record the ankle_estimator topic contract to a rosbag2 '
         'MCAP bag (metadata version 9). Stops on Ctrl-C, SIGTERM or after --duration.',
-        epilog='ROS arguments (e.g. --ros-args -p use_sim_time:=true) go after --ros-args.')
+        epilog='ROS arguments (e.g. --ros-args -p use_sim_time:=true) go after --ros-args. '
+        'Exit codes: 0 recorded, 1 nothing recorded (the empty bag is still written), 2 bad '
+        'arguments or output.')
     parser.add_argument('bag', metavar='BAG', help='bag folder to create (must not exist)')
     parser.add_argument('--duration', type=float, metavar='S', help='stop after S seconds')
     parser.add_argument('--topics', nargs='+', default=[], metavar='TOPIC',
@@ -92,7 +94,7 @@ def recorder_class():
 
 
 def main(argv=None) -> int:
-    """Console entry point; returns the exit code (0 ok, 2 bad arguments)."""
+    """Console entry point; returns the exit code (0 ok, 1 nothing recorded, 2 bad arguments)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     args = parse_args(argv[:len(argv) - len(ros_args)])
@@ -132,6 +134,11 @@ def main(argv=None) -> int:
         path = writer.close()
         print(f'ankle_record: wrote {writer.count} messages on {len(writer.connections)} topics '
               f'to {path}', flush=True)
+        if writer.count == 0:
+            print(f'ankle_record: warning: recorded nothing: no message on '
+                  f'{", ".join(node.types)}; check the topic names, --namespace and that the '
+                  f'publishers run (same ROS_DOMAIN_ID)', file=sys.stderr)
+            return 1
         return 0
     except BaseException:
         writer.abort()
