@@ -7,7 +7,8 @@ through the estimator that :func:`ankle_estimator.core.factory.make_estimator` b
 
 Subscribes (relative names, sensor-data QoS): ``imu``, ``grf``, ``knee/joint_states``, ``emg``
 (only the sensors of the input case). Publishes (reliable): ``ankle/estimate``,
-``grf/estimate``, ``ankle/estimate/covariance`` (see :mod:`ankle_estimator.ros.convert`),
+``grf/estimate``, their standard deviations ``ankle/estimate/std`` and ``grf/estimate/std``,
+``ankle/estimate/covariance`` (see :mod:`ankle_estimator.ros.convert`),
 ``ankle/markers`` (visualization_msgs/MarkerArray) and ``/diagnostics``.
 
 An IMU sample is held until the other sensors due at its stamp have arrived, at most
@@ -27,6 +28,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import yaml
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
@@ -35,8 +37,8 @@ from visualization_msgs.msg import MarkerArray
 from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.interface import estimate_is_finite, health_values, one_line
 from ankle_estimator.ros.markers import LegGeometry
-from ankle_estimator.nodes.params import (DEFAULTS, load_node_config, parameter_table,
-                                         unknown_parameters)
+from ankle_estimator.nodes.params import (DEFAULTS, RUNTIME_PARAMETERS, ConfigError,
+                                         load_node_config, parameter_table, unknown_parameters)
 from ankle_estimator.ros.runtime import init_ros, make_executor
 from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
@@ -64,6 +66,7 @@ SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
 OUTPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST, depth=50)
 TOPICS = {'imu': 'imu', 'grf': 'grf', 'knee': 'knee/joint_states', 'emg': 'emg'}
+NO_INPUT_WARNING_S = 3.0      # warn when a subscribed topic has had no message this long [s]
 MSG_TYPES = {'imu': Imu, 'grf': WrenchStamped, 'knee': JointState, 'emg': Float32MultiArray}
 #: The decoders of the stamped sensor messages: raw CDR -> (sec, nanosec, values, frame_id).
 _STAMPED_READERS = {'grf': read_grf, 'knee': read_joint_state}
@@ -78,7 +81,8 @@ class HybridNode(Node):
                          **node_kwargs)
         for name, default in DEFAULTS.items():
             if not self.has_parameter(name):
-                self.declare_parameter(name, default)
+                self.declare_parameter(name, default, ParameterDescriptor(
+                    read_only=name not in RUNTIME_PARAMETERS))
         values = {n: p.value for n, p in self.get_parameters_by_prefix('').items()}
         unknown = unknown_parameters(values)
         if unknown:
@@ -93,6 +97,9 @@ class HybridNode(Node):
         self._pub_wrench = self.create_publisher(WrenchStamped, 'grf/estimate', OUTPUT_QOS)
         self._pub_cov = self.create_publisher(Float64MultiArray, 'ankle/estimate/covariance',
                                               OUTPUT_QOS)
+        self._pub_joint_std = self.create_publisher(JointState, 'ankle/estimate/std', OUTPUT_QOS)
+        self._pub_wrench_std = self.create_publisher(WrenchStamped, 'grf/estimate/std',
+                                                     OUTPUT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # --- state and statistics
         self._pending = None              # IMU sample (read_imu) waiting for the sensors due
@@ -116,12 +123,15 @@ class HybridNode(Node):
         self._rejecting = set()           # sensors all of whose messages were rejected then
         self._namesakes = 1               # nodes with this node's name (itself included)
         self._rate_time = time.monotonic()
+        self._sensor_live = {s: False for s in cfg.sync.enabled}   # at the last IMU sample
+        self._sensor_lost = {}            # sensor -> stamp [s] of the sample it timed out at
         # --- inputs, only the sensors the input case uses
         self.create_subscription(Imu, TOPICS['imu'], self._on_imu, SENSOR_QOS, raw=True)
         for sensor in cfg.sync.enabled:
             self.create_subscription(MSG_TYPES[sensor], TOPICS[sensor],
                                      functools.partial(self._on_sensor, sensor), SENSOR_QOS,
                                      raw=True)
+        self._input_check = self.create_timer(NO_INPUT_WARNING_S, self._warn_missing_inputs)
         self._wait_timer = self.create_timer(max(cfg.max_wait_s, 1e-6), self._on_wait_timeout)
         self._wait_timer.cancel()
         # /diagnostics and the markers on threads of their own: under load rclpy's
@@ -136,10 +146,35 @@ class HybridNode(Node):
                                                  'markers', self.context.ok))
         for thread in self._periodic:
             thread.start()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'estimator {self._estimator.name}, input case {cfg.input_case} '
             f'(sensors imu, {", ".join(cfg.sync.enabled)}); '
             f'publishing {self.resolve_topic_name("ankle/estimate")}')
+
+    # ------------------------------------------------------------------ parameters at run time
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """Validate and apply a change of the :data:`RUNTIME_PARAMETERS` (all or nothing); refuse
+        the start-up-only ones with a reason."""
+        fixed = [p.name for p in parameters if p.name not in RUNTIME_PARAMETERS
+                 and p.name != 'use_sim_time']
+        if fixed:
+            return SetParametersResult(successful=False, reason=(
+                f'{", ".join(fixed)}: read at start-up only; restart the node to change '
+                f'(settable at run time: {", ".join(sorted(RUNTIME_PARAMETERS))})'))
+        values = {n: p.value for n, p in self.get_parameters_by_prefix('').items()}
+        values.update({p.name: p.value for p in parameters})
+        try:
+            config = load_node_config(values)
+        except ConfigError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self._assembler.reconfigure(config.sync)
+        self.config = config
+        self._sim_time = values.get('use_sim_time', self._sim_time)
+        self._wait_timer.timer_period_ns = int(max(config.max_wait_s, 1e-6) * 1e9)
+        self.get_logger().info('parameters set: ' + ', '.join(
+            f'{p.name}={p.value!r}' for p in parameters))
+        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
     def _now(self) -> float:
@@ -229,6 +264,7 @@ class HybridNode(Node):
             self._reset_estimator()
         if m.knee is not None:
             self._last_knee = m.knee
+        self._report_sensor_changes(stamp)
         c1, t1 = time.thread_time_ns(), time.perf_counter_ns()
         est = self._estimator.step(m)
         t2, c2 = time.perf_counter_ns(), time.thread_time_ns()
@@ -243,6 +279,8 @@ class HybridNode(Node):
         self._pub_joint.publish(out.joint)
         self._pub_wrench.publish(out.wrench)
         self._latest = (est, self._last_knee, sec, nanosec)   # one object: read by the markers
+        self._pub_joint_std.publish(out.joint_std)
+        self._pub_wrench_std.publish(out.wrench_std)
         self._published += 1
         t3 = time.perf_counter_ns()
         self._step_stats.record_ns(t2 - t1)
@@ -255,6 +293,52 @@ class HybridNode(Node):
         for thread in getattr(self, '_periodic', ()):
             thread.stop()
         super().destroy_node()
+    # ------------------------------------------------------------------ console messages
+    def _warn_missing_inputs(self):
+        """Once, NO_INPUT_WARNING_S after start: warn about subscribed topics without a message
+        (a wrong topic name, namespace or QoS)."""
+        self._input_check.cancel()
+        report = self._assembler.report()
+        for sensor in ('imu',) + tuple(self.config.sync.enabled):
+            if report[sensor].get('received', 0) == 0:
+                topic = self.resolve_topic_name(TOPICS[sensor])
+                publishers = self.count_publishers(topic)
+                self.get_logger().warning(
+                    f'no {sensor} message on {topic} in {NO_INPUT_WARNING_S:g} s '
+                    f'({publishers} publisher(s)): check the topic name (-r {TOPICS[sensor]}:=...),'
+                    f' the namespace and the QoS' + ('; nothing is estimated without it'
+                                                     if sensor == 'imu' else ''))
+
+    def _report_sensor_changes(self, stamp: float):
+        """Log a sensor that timed out (warning) or came back / started (info) at this sample."""
+        for sensor, was_live in self._sensor_live.items():
+            live = not self._assembler.timed_out(sensor)
+            if live == was_live:
+                continue
+            self._sensor_live[sensor] = live
+            timeout = self.config.sync.timeouts[sensor]
+            if not live:
+                self._sensor_lost[sensor] = stamp
+                self.get_logger().warning(
+                    f'{sensor} timed out: nothing newer than {timeout:g} s ({sensor}_timeout_s) '
+                    f'on {self.resolve_topic_name(TOPICS[sensor])}; estimating without it')
+            elif sensor in self._sensor_lost:
+                self.get_logger().info(f'{sensor} is back after '
+                                       f'{stamp - self._sensor_lost.pop(sensor):.2f} s')
+            else:
+                self.get_logger().info(f'receiving {sensor} on '
+                                       f'{self.resolve_topic_name(TOPICS[sensor])}')
+
+    def summary(self) -> str:
+        """One line for the end of a run: samples, estimates, resets, rejected messages."""
+        report = self._assembler.report()
+        resets = (self._node_resets + self._estimator_resets
+                  + int(health_values(self._estimator).get('resets', 0)))
+        rejected = ', '.join(f'{s} {report[s]["rejected"]}' for s in report
+                             if 'rejected' in report[s])
+        return (f'{report["imu"]["received"]} IMU samples, {self._published} estimates published, '
+                f'{self._skipped} skipped, {resets} filter resets, {self._errors} callback errors; '
+                f'rejected messages: {rejected}')
 
     def warn_unmatched_params_files(self, params_files: Dict[str, dict]) -> None:
         """Warn about a ``--params-file`` ({path: its content}) with no section for this node
@@ -427,6 +511,7 @@ def main(argv=None) -> int:
         executor = make_executor(node, kind=node.config.executor)
         while not stop:
             executor.spin_once(timeout_sec=0.1)
+        node.get_logger().info(f'stopping: {node.summary()}')
         executor.shutdown()
         node.destroy_node()
         return 0
