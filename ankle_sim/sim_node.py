@@ -11,7 +11,9 @@ into a burst that overflows the readers' transport buffers. All topics use senso
 Fast DDS gets larger shared-memory buffers (:func:`ankle_estimator.ros.runtime.
 use_large_dds_buffers`). ``use_sim_time`` drives the clock (and the timer) from ``/clock``.
 ``wait_for_subscribers`` holds the start until every topic has that many subscribers (then
-``SETTLE_S`` more), so that a recorder started first gets sample 0.
+``SETTLE_S`` more), so that a recorder started first gets sample 0; the node logs which topics
+it waits for, and after ``wait_timeout_s`` without them it exits (code 1) with one line naming
+the topics that still lack a subscriber.
 """
 import sys
 from dataclasses import dataclass
@@ -58,11 +60,17 @@ PARAMS = {
     'jitter_s': Param(0.0, 'standard deviation of header-stamp jitter [s]'),
     'publish_truth': Param(True, 'also publish /ankle/ground_truth and /grf/ground_truth'),
     'wait_for_subscribers': Param(0, 'start only when every topic has this many subscribers'),
+    'wait_timeout_s': Param(30.0, 'give up (exit 1) after waiting this long for the subscribers '
+                                  '[s], 0 = wait forever'),
 }
 
 
 class ParameterError(ValueError):
     """A parameter value outside what the node accepts (one line, names the parameter)."""
+
+
+class SubscriberTimeout(RuntimeError):
+    """``wait_for_subscribers`` not met within ``wait_timeout_s`` (one line, names the topics)."""
 
 
 def usage() -> str:
@@ -112,7 +120,7 @@ def read_config(values: dict) -> dict:
            '0 (cohort value) or 20-200 kg')
     _check('height_m', cfg['height_m'] == 0 or 1.0 <= cfg['height_m'] <= 2.3, cfg['height_m'],
            '0 (cohort value) or 1.0-2.3 m')
-    for name in ('duration_s', 'noise_scale', 'jitter_s'):
+    for name in ('duration_s', 'noise_scale', 'jitter_s', 'wait_timeout_s'):
         _check(name, cfg[name] >= 0, cfg[name], 'a number >= 0')
     _check('dropout_s', cfg['dropout_s'] > 0, cfg['dropout_s'], 'a number > 0')
     _check('nan_rate', 0 <= cfg['nan_rate'] <= 1, cfg['nan_rate'], '0 <= nan_rate <= 1')
@@ -189,6 +197,7 @@ def sim_node_class():
             self.late_ticks = 0
             self.max_behind = 0           # most samples a tick found due
             self._settle_until = None
+            self._wait_started = None        # time.monotonic() of the first start poll [s]
             self._timer = None
             self.failure = None              # an exception raised in a callback ends the node
             self._start_poll = self.create_timer(0.02, self._guarded(self._try_start))
@@ -203,10 +212,38 @@ def sim_node_class():
             return run
 
         # start: subscribers, settle time, a running clock
+        def _missing_subscribers(self) -> list:
+            """Topics with fewer than ``wait_for_subscribers`` subscribers, as 'topic (n of N)'."""
+            need = self.cfg['wait_for_subscribers']
+            return [f'{t} ({p.get_subscription_count()} of {need})' for t, p in self.pubs.items()
+                    if p.get_subscription_count() < need]
+
+        def _keep_waiting(self, missing: list) -> None:
+            """Wait on for the subscribers of ``missing``: log what the node waits for (once);
+            SubscriberTimeout after ``wait_timeout_s``."""
+            import time
+            if self._wait_started is None:
+                self._wait_started = time.monotonic()
+                timeout = self.cfg['wait_timeout_s']
+                self.get_logger().info(
+                    f'waiting for {self.cfg["wait_for_subscribers"]} subscriber(s) on each of '
+                    f'{", ".join(self.pubs)}' + (f' (at most {timeout:g} s, wait_timeout_s)'
+                                                 if timeout > 0 else ' (no timeout)'))
+            timeout = self.cfg['wait_timeout_s']
+            if timeout > 0 and time.monotonic() - self._wait_started > timeout:
+                raise SubscriberTimeout(
+                    f'no subscriber after {timeout:g} s on {", ".join(missing)}: start the reader '
+                    'first, publish fewer topics (publish_truth:=false for a recorder with '
+                    '--no-truth) or lower wait_for_subscribers')
+
         def _try_start(self) -> None:
             now = self.get_clock().now().nanoseconds
             need = self.cfg['wait_for_subscribers']
-            if any(p.get_subscription_count() < need for p in self.pubs.values()) or now == 0:
+            missing = self._missing_subscribers() if need else []
+            if missing:
+                self._keep_waiting(missing)
+                return
+            if now == 0:
                 return
             if self._settle_until is None:
                 self._settle_until = now + (int(SETTLE_S * 1e9) if need else 0)
@@ -274,7 +311,8 @@ def sim_node_class():
 
 
 def main(argv=None) -> int:
-    """Console entry point; returns the exit code (0 ok, 2 bad arguments or parameters)."""
+    """Console entry point; returns the exit code (0 ok, 1 no subscribers within wait_timeout_s,
+    2 bad arguments or parameters)."""
     args = sys.argv[1:] if argv is None else list(argv)
     ours = args[:args.index('--ros-args')] if '--ros-args' in args else args
     if '-h' in ours or '--help' in ours:
@@ -299,6 +337,10 @@ def main(argv=None) -> int:
         executor = make_executor(node)
         while not (stop or node.done):
             executor.spin_once(timeout_sec=0.1)
+        if isinstance(node.failure, SubscriberTimeout):
+            print(f'sim_node: {node.failure}', file=sys.stderr)
+            node.destroy_node()
+            return 1
         if node.failure is not None:
             raise node.failure
         node.get_logger().info(node.summary())

@@ -20,4 +20,5 @@ sim_node:
     jitter_s: 0.0               # [s] std of header-stamp jitter
     publish_truth: true         # /ankle/ground_truth and /grf/ground_truth
     wait_for_subscribers: 0     # start once every topic has this many subscribers
+    wait_timeout_s: 30.0        # [s] give up (exit 1, naming the topics) after this; 0 = never
     use_sim_time: false

@@ -310,3 +310,38 @@ def test_recorded_30s_run_has_every_sample_of_every_topic(tmp_path, rate):
                 rec.kill()
     print(sim_out.strip().splitlines()[-1])
     check_bag_equals_simulation(tmp_path / 'bag', params, int(30 * rate))
+
+
+@pytest.mark.ros
+def test_waiting_for_subscribers_names_the_topics_and_times_out(tmp_path):
+    """A recorder with --no-truth never subscribes to the truth topics: sim_node says what it
+    waits for and gives up after wait_timeout_s with one line naming them (issue 16, item 7)."""
+    env = ros_env(80)
+    log = tmp_path / 'rec.log'
+    with open(log, 'w') as rec_log:
+        rec = subprocess.Popen([BIN / 'ankle_record', tmp_path / 'bag', '--no-truth'], env=env,
+                               stdout=rec_log, stderr=subprocess.STDOUT)
+        try:
+            wait_for_text(log, 'recording', rec)
+            start = time.monotonic()
+            out = subprocess.run([BIN / 'sim_node', '--ros-args', '-p', 'wait_for_subscribers:=1',
+                                  '-p', 'wait_timeout_s:=3.0'], env=env, capture_output=True,
+                                 text=True, timeout=60)
+            waited = time.monotonic() - start
+        finally:
+            rec.send_signal(signal.SIGINT)
+            rec.wait(timeout=20)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert 'waiting for 1 subscriber(s) on each of /imu' in out.stdout + out.stderr
+    errors = [line for line in out.stderr.splitlines() if line.startswith('sim_node:')]
+    assert 'Traceback' not in out.stderr and len(errors) == 1, out.stderr
+    error = errors[0]
+    assert error.startswith('sim_node: no subscriber after 3 s on ')
+    assert c.ANKLE_TRUTH in error and c.GRF_TRUTH in error
+    assert c.IMU not in error.split(' on ', 1)[1].split(':')[0]     # /imu has its subscriber
+    assert waited >= 3.0
+
+
+def test_wait_timeout_must_not_be_negative():
+    with pytest.raises(ValueError, match='wait_timeout_s'):
+        read_config({'wait_timeout_s': -1.0})
