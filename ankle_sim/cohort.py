@@ -42,6 +42,7 @@ class Subject:
     inertia_factor: float         # foot+prosthesis inertia about the ankle, relative to anthropometry
     damping_nms: float            # ankle viscous damping b [N m s/rad]
     stiffness_nm: float           # ankle passive stiffness k [N m/rad]
+    cohort_seed: int = 0          # the seed of make_cohort it belongs to (with id: who it is)
 
     @property
     def foot_length_m(self) -> float:
@@ -124,6 +125,7 @@ def _make_subject(index: int, seed: int) -> Subject:
         inertia_factor=n(1.0, 0.1, 0.8, 1.2),
         damping_nms=n(0.5, 0.1, 0.3, 0.7),
         stiffness_nm=n(10.0, 2.0, 6.0, 14.0),
+        cohort_seed=int(seed),
     )
 
 

@@ -257,7 +257,7 @@ class Simulator:
         sub = self.subject
         return Trial(
             task=self.task, speed_kmh=self.speed_kmh, subject_id=sub.id, body_mass_kg=sub.mass_kg,
-            height_m=sub.height_m, seed=self.seed, rate_hz=self.rate_hz, t=t, stamp=meas['stamp'],
+            height_m=sub.height_m, cohort_seed=sub.cohort_seed, seed=self.seed, rate_hz=self.rate_hz, t=t, stamp=meas['stamp'],
             gyro_y=meas['gyro_y'], acc_z=meas['acc_z'], grf_z=meas['grf_z'], grf_x=meas['grf_x'],
             grf_torque_y=meas['grf_torque_y'], knee=meas['knee'], emg=meas['emg'],
             imu_published=published, grf_published=meas['grf_published'],

@@ -52,6 +52,7 @@ class Trial:
     grf_x_true: np.ndarray | None = None  # true AP shear, instrumented foot [N]
     grf_seat: np.ndarray | None = None    # true seat reaction force [N] (sit_to_stand; else 0)
     emg_true: np.ndarray | None = None    # (n, 4) noise-free activation [fraction of MVC]
+    cohort_seed: int = 0      # seed of the cohort the subject belongs to (ankle_sim.cohort)
     # --- where the ground truth is valid (imported lab data; None = every sample) -------------
     truth_published: np.ndarray | None = None      # bool: an /ankle/ground_truth message exists
     grf_truth_published: np.ndarray | None = None  # bool: a /grf/ground_truth message exists

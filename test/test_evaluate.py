@@ -47,7 +47,9 @@ def test_test_set_has_every_trial_and_a_calibration_walk_per_subject(evaluated):
     assert ev.find_bags([root / 'set']) == sorted(
         (root / 'set' / n for n in expected if not n.startswith('calibration')),
         key=lambda p: p.name)
-    assert set(ev.calibration_bags(root / 'set' / 'calibration')) == {0, 1}
+    walks = ev.calibration_bags(root / 'set' / 'calibration')
+    assert {info['person'] for info, _ in walks} == {'simulated/cohort1000/s0',
+                                                     'simulated/cohort1000/s1'}
 
 
 def test_test_set_refuses_a_foreign_folder(tmp_path):
@@ -175,3 +177,71 @@ def test_cli_errors_are_one_line(tmp_path):
         assert proc.returncode == 1
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith('ankle_eval: error: ') and name in lines[0]
+
+
+# --- who a bag records: one rule, calibration walks matched by the person (issue 16, item 4) ----
+def _sim_bag(path, subject=0, cohort_seed=0, duration=2.0):
+    from ankle_estimator.io.bags import write_trial_bag
+    from ankle_sim.cohort import get_subject
+    from ankle_sim.simulate import simulate_trial
+    trial = simulate_trial(get_subject(subject, seed=cohort_seed), 'walk', 3.0, duration, 100.0, 5)
+    return write_trial_bag(path, trial)
+
+
+def _drop_cohort_seed(bag):
+    """The metadata of a bag written before the cohort seed was recorded."""
+    import yaml
+    from ankle_estimator.io.bags import TRIALS_KEY
+    meta = bag / 'metadata.yaml'
+    data = yaml.safe_load(meta.read_text())
+    custom = data['rosbag2_bagfile_information']['custom_data']
+    trials = json.loads(custom[TRIALS_KEY])
+    for t in trials:
+        del t['cohort_seed']
+    custom[TRIALS_KEY] = json.dumps(trials)
+    meta.write_text(yaml.safe_dump(data))
+
+
+def test_identity_is_one_rule_for_eval_and_training(tmp_path):
+    from ankle_estimator.io.identity import metadata_trials, trial_identities
+    from ankle_estimator.training.bag_trials import trial_from_bag
+    paper = _sim_bag(tmp_path / 's00_walk_3.0kmh_t1')
+    other = _sim_bag(tmp_path / 'other' / 's00_walk_3.0kmh_t1', cohort_seed=1000)
+    info = trial_infos_of(paper)
+    assert (info['dataset'], info['subject'], info['person']) == ('simulated', 0,
+                                                                   'simulated/cohort0/s0')
+    assert trial_infos_of(other)['person'] == 'simulated/cohort1000/s0'
+    assert trial_from_bag(paper, 100.0)[1]['subject'] == 'simulated/cohort0/s0'
+    assert trial_from_bag(other, 100.0)[1]['subject'] == 'simulated/cohort1000/s0'
+    (tmp_path / 's00_walk_3.0kmh_t1.json').write_text(json.dumps({'dataset': 'lab', 'subject': 'P1'}))
+    assert trial_infos_of(paper)['person'] == 'lab/P1'
+    assert trial_from_bag(paper, 100.0)[1]['subject'] == 'lab/P1'
+    _drop_cohort_seed(other)
+    assert metadata_trials(other)[0]['subject_id'] == 0
+    assert trial_identities(other, metadata_trials(other))[0]['person'] is None
+
+
+def trial_infos_of(path):
+    return ev.trial_infos(ev._MetadataOnly(Path(path)))[0]
+
+
+def test_calibration_walks_are_matched_by_person_and_a_mismatch_is_refused(evaluated, tmp_path):
+    root, _ = evaluated
+    walks = ev.calibration_bags(root / 'set' / 'calibration')        # cohort 1000, s0 and s1
+    same = root / 'set' / 's00_walk_3.0kmh_t1'
+    assert ev.calibration_for(trial_infos_of(same), same, walks).name == 's00_calibration'
+    paper = _sim_bag(tmp_path / 's00_walk_3.0kmh_t1')                  # cohort 0, subject 0
+    with pytest.raises(ev.EvalError, match='simulated/cohort1000/s0 but .* is simulated/cohort0/s0'):
+        ev.calibration_for(trial_infos_of(paper), paper, walks)
+    stranger = _sim_bag(tmp_path / 's05_walk_3.0kmh_t1', subject=5)      # no walk of subject 5
+    assert ev.calibration_for(trial_infos_of(stranger), stranger, walks) is None
+    _drop_cohort_seed(paper)                          # who it is is not recorded: refused too
+    with pytest.raises(ev.EvalError, match='identity not recorded'):
+        ev.calibration_for(trial_infos_of(paper), paper, walks)
+    # the command line: one line, exit code 1, before any replay
+    paper = _sim_bag(tmp_path / 'bags' / 's00_walk_3.0kmh_t1')
+    out = subprocess.run([SCRIPT, str(paper), '--calibration-dir', str(root / 'set' / 'calibration'),
+                          '--estimators', 'hybrid', '--out', str(tmp_path / 'out'),
+                          '--no-progress'], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1 and out.stderr.count('\n') == 1, out.stderr
+    assert 'not the same person' in out.stderr and not (tmp_path / 'out').exists()

@@ -19,24 +19,23 @@ trial of one stride). Ground truth may cover only part of a bag (imported lab re
 reference is valid only where the foot is on a force plate or in swing): only samples with truth
 are scored. A table cell is the mean +- standard deviation over the trials of its group.
 
-Trial identity (dataset, subject, task, speed): a sidecar ``BAG.json`` (``ankle_import`` writes
-one; keys ``dataset``, ``subject``, ``task``, ``speed_kmh``, ``body_mass_kg``) overrides the trial
-list that :func:`ankle_estimator.io.bags.write_trial_bag` stores in the bag's metadata; without
-either, the bag's name (``walk``/``run``/``sit``, ``<v>kmh``, ``s<N>``/``subject<N>``); what
-nothing says is "unknown". Simulated bags are dataset "simulated".
+Trial identity (dataset, subject, task, speed, person): :mod:`ankle_estimator.io.identity` (a
+sidecar ``BAG.json``, else the trial list of a simulated bag's metadata, else the bag's name;
+what nothing says is "unknown"). Simulated bags are dataset "simulated".
 
 Force-sensor dropouts: simulated bags have their own; ``--grf-dropout A:B`` removes the /grf
 messages between fractions A and B of every bag's duration before it is replayed (real
 recordings have none), so that "in dropout" can be scored on any bag.
 
 Directories are searched recursively for bags; a sub-folder named ``calibration`` is not
-evaluated but is the default ``--calibration-dir`` (calibration walks, matched by subject).
+evaluated but is the default ``--calibration-dir`` (calibration walks, matched to bags by the
+person: dataset and subject of a sidecar, cohort seed and index of a simulated bag; a walk of the
+same subject number but another or an unrecorded person stops the evaluation with one line).
 """
 import argparse
 import json
 import math
 import os
-import re
 import shlex
 import sys
 import time
@@ -92,60 +91,15 @@ def default_calibration_dir(paths) -> Optional[Path]:
     return None
 
 
-_NAME_PATTERNS = {
-    'task': re.compile(r'(walk|run|sit)', re.I),
-    'speed_kmh': re.compile(r'(\d+(?:[.p]\d+)?)\s*kmh', re.I),
-    'subject_id': re.compile(r'(?:^|[_\-/])(?:s|subj|subject)(\d+)', re.I),
-}
-
-
-def _sidecar(path: Path) -> dict:
-    """:func:`ankle_estimator.io.bags.read_sidecar`, its errors as EvalError."""
-    from ankle_estimator.io.bags import BagError, read_sidecar
+def trial_infos(bag) -> list:
+    """Identity and stamp range of every trial in ``bag``
+    (:func:`ankle_estimator.io.identity.trial_identities`); EvalError for an unreadable sidecar."""
+    from ankle_estimator.io.bags import BagError
+    from ankle_estimator.io.identity import trial_identities
     try:
-        return read_sidecar(path)
+        return trial_identities(bag.path, bag.trials)
     except BagError as err:
         raise EvalError(one_line(err)) from None
-
-
-def _number(value, default=float('nan')) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return default
-
-
-def trial_infos(bag) -> list:
-    """Identity and stamp range of every trial in ``bag`` (see the module doc)."""
-    path = Path(bag.path)
-    side = _sidecar(path)
-    if bag.trials:
-        out = []
-        for t in bag.trials:
-            end = t['start_ns'] + int(round(t['n'] / t['rate_hz'] * 1e9))
-            out.append({'dataset': 'simulated', 'task': t['task'],
-                        'speed_kmh': float(t['speed_kmh']), 'subject': int(t['subject_id']),
-                        'start_ns': int(t['start_ns']), 'end_ns': end,
-                        'body_mass_kg': t.get('body_mass_kg')})
-    else:
-        name = path.stem if path.is_file() else path.name
-        m = _NAME_PATTERNS['task'].search(name)
-        task = {'walk': 'walk', 'run': 'run', 'sit': 'sit_to_stand'}[m.group(1).lower()] if m \
-            else 'unknown'
-        m = _NAME_PATTERNS['speed_kmh'].search(name)
-        speed = float(m.group(1).replace('p', '.')) if m else float('nan')
-        m = _NAME_PATTERNS['subject_id'].search(name)
-        out = [{'dataset': 'unknown', 'task': task, 'speed_kmh': speed,
-                'subject': int(m.group(1)) if m else -1, 'start_ns': None, 'end_ns': None,
-                'body_mass_kg': None}]
-    for info in out if side else ():
-        info['dataset'] = str(side.get('dataset', info['dataset']))
-        info['task'] = str(side.get('task', info['task']))
-        info['speed_kmh'] = _number(side.get('speed_kmh', info['speed_kmh']))
-        subject = side.get('subject', side.get('subject_id', info['subject']))
-        info['subject'] = subject if isinstance(subject, int) else str(subject)
-        info['body_mass_kg'] = _number(side.get('body_mass_kg'), info['body_mass_kg'])
-    return out
 
 
 def auto_case(topics) -> str:
@@ -437,46 +391,54 @@ class _MetadataOnly:
     """What :func:`trial_infos` needs, from a bag's metadata.yaml without reading messages."""
 
     def __init__(self, path: Path):
-        from ankle_estimator.io.bags import TRIALS_KEY
-        self.path, self.trials = str(path), []
-        meta = path / 'metadata.yaml'
-        if meta.is_file():
-            import yaml
-            try:
-                info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
-                custom = info.get('custom_data') or {}
-                if TRIALS_KEY in custom:
-                    self.trials = json.loads(custom[TRIALS_KEY])
-            except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
-                self.trials = []
+        from ankle_estimator.io.identity import metadata_trials
+        self.path, self.trials = str(path), metadata_trials(path)
 
 
-def calibration_bags(directory) -> dict:
-    """subject -> calibration bag found in ``directory`` (the first one per subject)."""
-    out = {}
+def calibration_bags(directory) -> list:
+    """(identity of its first trial, path) of every calibration walk found in ``directory``."""
     if directory is None:
-        return out
-    for path in find_bags([directory], skip_calibration=False):
-        subject = trial_infos(_MetadataOnly(path))[0]['subject']
-        out.setdefault(subject, path)
-    return out
+        return []
+    return [(trial_infos(_MetadataOnly(path))[0], path)
+            for path in find_bags([directory], skip_calibration=False)]
 
 
-def plan_jobs(bags: list, estimators, cases, calibrations: dict,
+def calibration_for(info: dict, path, calibrations: list) -> Optional[Path]:
+    """The calibration walk of the person of ``info`` (the first trial of bag ``path``) among
+    ``calibrations`` (:func:`calibration_bags`), None when there is none; EvalError (one line)
+    when a walk has the same dataset and subject number or name but another or an unrecorded
+    person: a calibration is never applied to someone else."""
+    from ankle_estimator.io.identity import describe_person
+    same = [(walk, p) for walk, p in calibrations
+            if (walk['dataset'], walk['subject']) == (info['dataset'], info['subject'])
+            or (info['person'] is not None and walk['person'] == info['person'])]
+    for walk, p in same:
+        if info['person'] is not None and walk['person'] == info['person']:
+            return p
+    if same:
+        walk, p = same[0]
+        raise EvalError(f'calibration walk {p} is {describe_person(walk)} but {path} is '
+                        f'{describe_person(info)}: not the same person, refusing to calibrate '
+                        'with it (give the walks of these subjects as --calibration-dir)')
+    return None
+
+
+def plan_jobs(bags: list, estimators, cases, calibrations: list,
               warmup_s: Optional[float] = None, grf_dropout: Optional[tuple] = None,
               model: Optional[str] = None, known_mass: bool = False,
               sensor_noise: Optional[int] = None) -> list:
     """One job per bag. The first of ``cases`` is the main one; the others run on bags with
-    walking only; the calibrated hybrid (main case) where the subject has a calibration walk."""
+    walking only; the calibrated hybrid (main case) where the person has a calibration walk
+    (:func:`calibration_for`)."""
     jobs, trace_job, best = [], None, math.inf
     for path in bags:
         infos = trial_infos(_MetadataOnly(path))
         walking = any(i['task'] == 'walk' for i in infos)
         runs = [(name, name, case, None) for name in estimators
                 for case in (cases if walking else cases[:1])]
-        subject = infos[0]['subject']
-        if 'hybrid' in estimators and subject in calibrations:
-            runs.append((CALIBRATED, 'hybrid', cases[0], str(calibrations[subject])))
+        walk = calibration_for(infos[0], path, calibrations) if 'hybrid' in estimators else None
+        if walk is not None:
+            runs.append((CALIBRATED, 'hybrid', cases[0], str(walk)))
         job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
                   grf_dropout=grf_dropout, model=model, known_mass=known_mass,
                   sensor_noise=sensor_noise)
@@ -635,8 +597,10 @@ def parse_args(argv):
                         'duration before replaying it (e.g. 0.5:1: the second half), so that F_z '
                         'inside a force-sensor dropout is scored on recordings without one')
     p.add_argument('--calibration-dir', metavar='DIR',
-                   help='calibration walks, matched to bags by subject (default: a "calibration" '
-                        'folder inside a given folder); adds the calibrated hybrid')
+                   help='calibration walks, matched to bags by the person (a sidecar\'s dataset '
+                        'and subject, a simulated bag\'s cohort seed and subject index; a walk of '
+                        'the same subject number but another person is refused) (default: a '
+                        '"calibration" folder inside a given folder); adds the calibrated hybrid')
     p.add_argument('--out', default='ankle_eval_results', metavar='DIR',
                    help='where results.md, results/*.csv and img/*.png go '
                         '(default: ankle_eval_results)')

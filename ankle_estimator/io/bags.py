@@ -129,6 +129,7 @@ def _search(folder: Path, skip_calibration: bool) -> list:
 # --- writing ------------------------------------------------------------------------------------
 def _trial_info(trial, start_ns: int) -> dict:
     return {'task': trial.task, 'speed_kmh': float(trial.speed_kmh), 'subject_id': int(trial.subject_id),
+            'cohort_seed': int(trial.cohort_seed),
             'body_mass_kg': float(trial.body_mass_kg), 'height_m': float(trial.height_m),
             'seed': int(trial.seed), 'rate_hz': float(trial.rate_hz), 'n': int(trial.n),
             'start_ns': int(start_ns), 'noise_std': trial.noise_std, 'faults': trial.faults}

@@ -6,10 +6,11 @@ decimated to the LSTM's step rate, a sensor sample that has no message marked no
 dropout to the features), and the truth NaN where the bag has none (an imported recording's
 reference is valid only part of the time: those samples get no training weight).
 
-Identity: ``dataset`` and ``subject`` from the bag's sidecar ``BAG.json`` (``ankle_import``
-writes one) or its simulator metadata; the body mass from the sidecar, the metadata or
-``--mass``. Subjects are numbered in the order met (``Trial.subject_id``); their names are kept
-in :attr:`BagTrials.subjects` for the splits and the sidecar of the model.
+Identity: :mod:`ankle_estimator.io.identity` (the rule of ``ankle_eval``: the bag's sidecar
+``BAG.json``, ``ankle_import`` writes one, or its simulator metadata); the body mass from the
+sidecar, the metadata or ``--mass``. Subjects are numbered in the order met
+(``Trial.subject_id``); their names are kept in :attr:`BagTrials.subjects` for the splits and
+the sidecar of the model.
 """
 import math
 from dataclasses import dataclass, field
@@ -18,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ankle_estimator import contract as c
-from ankle_estimator.io.bags import BagError, align_to_imu, find_bags, read_sensor_bag, read_sidecar
+from ankle_estimator.io.bags import BagError, align_to_imu, find_bags, read_sensor_bag
+from ankle_estimator.io.identity import subject_name, trial_identities
 
 
 @dataclass
@@ -36,18 +38,16 @@ class BagTrials:
 
 
 def _identity(path: Path, bag) -> dict:
+    """The bag's first trial's identity (:mod:`ankle_estimator.io.identity`), ``subject`` the
+    name that groups one subject's bags; ValueError for an unreadable sidecar."""
     try:
-        info = read_sidecar(path)
+        info = trial_identities(path, bag.trials)[0]
     except BagError as err:
         raise ValueError(str(err)) from None
-    trial = bag.trials[0] if bag.trials else {}
-    dataset = str(info.get('dataset', 'simulated' if trial else 'unknown'))
-    subject = info.get('subject', info.get('subject_id', trial.get('subject_id', path.name)))
-    mass = info.get('body_mass_kg', trial.get('body_mass_kg'))
-    return {'dataset': dataset, 'subject': f'{dataset}/{subject}',
-            'task': str(info.get('task', trial.get('task', 'unknown'))),
-            'speed_kmh': float(info.get('speed_kmh', trial.get('speed_kmh', math.nan))),
-            'body_mass_kg': None if mass is None else float(mass)}
+    mass = info['body_mass_kg']
+    return {'dataset': info['dataset'], 'subject': subject_name(info, path), 'task': info['task'],
+            'speed_kmh': float(info['speed_kmh']),
+            'body_mass_kg': None if mass is None or not math.isfinite(mass) else float(mass)}
 
 
 def _decimated(aligned, rate_hz: float) -> np.ndarray:
