@@ -33,6 +33,7 @@ setup(
             'hybrid_node = ankle_estimator.nodes.hybrid_node:main',
             'ankle_train = ankle_estimator.training.train:main',
             'ankle_replay = ankle_estimator.replay.cli:main',
+            'ankle_calibrate = ankle_estimator.replay.calibrate:main',
             'ankle_eval = ankle_estimator.evaluation.evaluate:main',
             'ankle_demo = ankle_estimator.evaluation.demo:main',
             'ankle_import = ankle_estimator.labdata.cli:main',

@@ -15,7 +15,8 @@ Sensor topics (inputs of the estimators):
 * ``/knee/joint_states`` sensor_msgs/msg/JointState: name ``["knee"]``, position = knee flexion [rad].
 * ``/emg`` std_msgs/msg/Float32MultiArray: ``[TA, GAS, BF, VL]`` activation, fraction of MVC (optional).
 
-Ground truth (simulator only, never read by an estimator):
+Ground truth, the reference (the simulator's truth, or a lab's motion capture and force plates:
+docs/real_data.md; never read by an estimator, used to score and to calibrate):
 
 * ``/ankle/ground_truth`` sensor_msgs/msg/JointState name ``["ankle"]``: position theta [rad],
   velocity theta_dot [rad/s], effort = net ankle moment [N m].

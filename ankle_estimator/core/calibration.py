@@ -12,12 +12,18 @@ What is adapted (all observable from such a walk, none of it from the wearable s
   replays the walk a second time with the force sensor removed in windows of ``dropout_s``
   every ``dropout_every_s``.
 
-The result is a small JSON file (:meth:`Calibration.save`) that the node's ``calibration``
-parameter and ``ankle_replay --calibration`` load; it holds numbers only.
+The calibration also records its own error on the walk (``fit``): the calibrated estimator's
+angle RMSE, its F_z RMSE with the force sensor and inside the dropout windows, and the standard
+error of the offset (from the spread of the offset over :data:`OFFSET_BLOCKS` equal parts of the
+walk). These are in-sample figures: how well the walk is fitted, not what other walks will give.
+
+The result is a small JSON file (:meth:`Calibration.save`, written by ``ankle_calibrate``) that
+the node's ``calibration`` parameter and ``ankle_replay --calibration`` load; it holds numbers
+only.
 """
 import json
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import List, Optional, Sequence
 
@@ -27,6 +33,10 @@ from ankle_estimator.interface import Measurement
 from ankle_estimator.core.metrics import Z95
 
 FORMAT = 'ankle_estimator.calibration/1'
+OFFSET_BLOCKS = 5                  # parts of the walk whose offsets give the offset's standard error
+#: The fit record's entries and their units (the calibrated estimator on the calibration walk).
+FIT_FIELDS = {'theta_rmse_rad': 'rad', 'theta_offset_se_rad': 'rad', 'grf_rmse_n': 'N',
+              'grf_dropout_rmse_n': 'N'}
 
 
 class CalibrationError(ValueError):
@@ -42,6 +52,24 @@ class Calibration:
     grf_dropout_var_scale: float = 1.0         # variance factor of F_z, force sensor missing [1]
     source: str = ''                           # what it was made from (bag path)
     samples: int = 0                           # calibration samples used
+    fit: dict = field(default_factory=dict)    # its own error on the walk (FIT_FIELDS) [rad, N]
+
+    def summary(self) -> str:
+        """One line: offset, mass, variance scales and (if recorded) the fit's own error."""
+        mass = 'estimated online' if self.body_mass_kg is None else f'{self.body_mass_kg:.1f} kg'
+        line = (f'angle offset {math.degrees(self.theta_offset_rad):+.2f} deg, body mass {mass}, '
+                f'variance scales angle {self.theta_var_scale:.3g}, F_z {self.grf_var_scale:.3g}, '
+                f'F_z in dropouts {self.grf_dropout_var_scale:.3g}')
+        if self.fit:
+            def show(name, scale, digits):
+                value = self.fit[name]
+                return 'n/a' if value is None else f'{value * scale:.{digits}f}'
+            line += (f'; fit on the walk ({self.samples} samples): angle RMSE '
+                     f'{show("theta_rmse_rad", 180 / math.pi, 2)} deg, offset +- '
+                     f'{show("theta_offset_se_rad", 180 / math.pi, 2)} deg, F_z RMSE '
+                     f'{show("grf_rmse_n", 1, 1)} N with the sensor, '
+                     f'{show("grf_dropout_rmse_n", 1, 1)} N in dropouts')
+        return line
 
     def save(self, path) -> Path:
         path = Path(path)
@@ -72,6 +100,12 @@ class Calibration:
             if not isinstance(value, (int, float)) or not math.isfinite(value) or \
                     (name.endswith('scale') and value <= 0):
                 raise CalibrationError(f'calibration file {path}: {name} = {value!r} is not valid')
+        if not isinstance(cal.fit, dict) or (cal.fit and (
+                set(cal.fit) != set(FIT_FIELDS) or not all(
+                    v is None or (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0)
+                    for v in cal.fit.values()))):
+            raise CalibrationError(f'calibration file {path}: fit = {cal.fit!r} is not valid '
+                                   f'(expected {", ".join(FIT_FIELDS)}: numbers >= 0 or null)')
         if cal.body_mass_kg is not None and not (isinstance(cal.body_mass_kg, (int, float))
                                                  and 20.0 <= cal.body_mass_kg <= 300.0):
             raise CalibrationError(f'calibration file {path}: body_mass_kg = {cal.body_mass_kg!r} '
@@ -104,6 +138,21 @@ def _variance_scale(error: np.ndarray, variance: np.ndarray) -> float:
     return float(max((np.quantile(ratio, 0.95) / Z95) ** 2, 1e-3))
 
 
+def _rmse(error: np.ndarray) -> Optional[float]:
+    """RMS of the finite values of ``error``; None when there are none."""
+    ok = np.isfinite(error)
+    return float(np.sqrt(np.mean(error[ok] ** 2))) if ok.any() else None
+
+
+def _offset_standard_error(difference: np.ndarray) -> Optional[float]:
+    """Standard error [rad] of the mean of ``difference`` (reference - estimate), from the means
+    of OFFSET_BLOCKS consecutive equal parts (the error is correlated from sample to sample);
+    None with fewer than two parts."""
+    means = [np.nanmean(part) for part in np.array_split(difference, OFFSET_BLOCKS)
+             if np.isfinite(part).any()]
+    return float(np.std(means, ddof=1) / math.sqrt(len(means))) if len(means) > 1 else None
+
+
 def _run(estimator, measurements):
     estimator.reset()
     rows = [estimator.step(m) for m in measurements]
@@ -133,6 +182,7 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     base = make_estimator(Calibration(source=str(source)))
     x, _ = _run(base, measurements)
     offset = float(np.nanmean(truth_theta - x[:, 0]))
+    offset_se = _offset_standard_error(truth_theta - x[:, 0])
     mass = float(base.body_mass_kg) if base.body_mass_source == 'estimated' else None
     cal = Calibration(body_mass_kg=mass, theta_offset_rad=offset, source=str(source),
                       samples=len(measurements))
@@ -144,4 +194,7 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
     cal.theta_var_scale = _variance_scale(truth_theta - x[:, 0], var[:, 0])
     cal.grf_var_scale = _variance_scale(np.where(missing, np.nan, truth_grf - x[:, 1]), var[:, 1])
     cal.grf_dropout_var_scale = _variance_scale(np.where(missing, truth_grf - x[:, 1], np.nan), var[:, 1])
+    cal.fit = {'theta_rmse_rad': _rmse(truth_theta - x[:, 0]), 'theta_offset_se_rad': offset_se,
+               'grf_rmse_n': _rmse(np.where(missing, np.nan, truth_grf - x[:, 1])),
+               'grf_dropout_rmse_n': _rmse(np.where(missing, truth_grf - x[:, 1], np.nan))}
     return cal

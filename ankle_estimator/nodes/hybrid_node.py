@@ -130,6 +130,9 @@ class HybridNode(Node):
             f'estimator {self._estimator.name}, input case {cfg.input_case} '
             f'(sensors imu, {", ".join(cfg.sync.enabled)}); '
             f'publishing {self.resolve_topic_name("ankle/estimate")}')
+        calibration = getattr(self._estimator, 'calibration', None)
+        if calibration is not None:
+            self.get_logger().info(f'calibration {cfg.calibration}: {calibration.summary()}')
 
     # ------------------------------------------------------------------ inputs
     def _now(self) -> float:

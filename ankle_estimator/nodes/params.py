@@ -36,7 +36,7 @@ PARAMETERS = (
           'IV all (unused sensors are not subscribed)', choices=INPUT_CASES),
     Param('model_path', '', "LSTM model file; '' = the shipped default of the input case (for "
           "case IV the hybrid then takes F_z in dropouts from the shipped end-to-end model)"),
-    Param('calibration', '', "per-user calibration file produced by calibration; '' = none"),
+    Param('calibration', '', "per-user calibration file written by ankle_calibrate; '' = none"),
     Param('body_mass_kg', 0.0, 'user body mass [kg]; 0 = estimate online', minimum=0.0),
     Param('imu_timeout_s', 0.1, 'IMU silent this long [s] = reported as an error', positive=True),
     Param('grf_timeout_s', 0.05, 'force sensor left out after this silence [s]', positive=True),
