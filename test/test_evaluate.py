@@ -88,7 +88,7 @@ def test_per_trial_scores_cover_every_bag_estimator_and_case(evaluated):
 def test_markdown_csv_and_png_outputs(evaluated):
     root, paths = evaluated
     md = (root / 'out' / 'results.md').read_text()
-    assert md.splitlines()[0].startswith('# Results')
+    assert md.splitlines()[0] == '# Results: the estimators on held-out simulated subjects'
     assert '```\nankle_eval --generate-test-set set\n```' in md
     for title in ('Table II', 'Table III', 'per walking speed', 'per input case', 'per subject',
                   'inside force-dropout windows', '95 % interval', 'offset-free'):
@@ -245,3 +245,20 @@ def test_calibration_walks_are_matched_by_person_and_a_mismatch_is_refused(evalu
                           '--no-progress'], capture_output=True, text=True, timeout=300)
     assert out.returncode == 1 and out.stderr.count('\n') == 1, out.stderr
     assert 'not the same person' in out.stderr and not (tmp_path / 'out').exists()
+
+
+def test_the_title_says_held_out_only_for_the_test_set_alone(evaluated, tmp_path):
+    """Bags of the training cohort next to the test set are not "held-out subjects" (item 14)."""
+    root, _ = evaluated
+    paper = _sim_bag(tmp_path / 'paper' / 's00_walk_3.0kmh_t1', duration=4.0)
+    args = ev.parse_args([str(paper), '--estimators', 'kf', '--cases', 'IV', '--out',
+                          str(tmp_path / 'out'), '--jobs', '1', '--no-progress'])
+    md = ev.evaluate(args, 'ankle_eval paper')['md'].read_text()
+    assert md.splitlines()[0] == '# Results: the estimators on 1 simulated bag'
+
+
+def test_the_readme_examples_do_not_write_into_the_tracked_docs():
+    readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
+    commands = [line for line in readme.splitlines() if line.startswith('.venv/bin/')]
+    assert any('--generate-test-set' in line for line in commands)
+    assert not [line for line in commands if '--out docs' in line]

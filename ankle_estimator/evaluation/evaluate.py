@@ -496,10 +496,11 @@ def tables_markdown(tables: list) -> str:
 
 def write_report(out: Path, scores: list, tables: list, phase: dict, trace, command: str,
                  bags: list, seconds: float, main_case: str, test_set: str = '',
-                 code: str = 'unknown') -> dict:
+                 code: str = 'unknown', held_out_only: bool = False) -> dict:
     """results.md, results/*.csv and img/results_*.png under ``out``; returns the paths.
     ``code``: the git commit the results were computed with (taken before any output is
-    written, so that rewriting tracked result files does not mark it dirty)."""
+    written, so that rewriting tracked result files does not mark it dirty);
+    ``held_out_only``: every bag is of the generated test set (the title says so)."""
     from ankle_estimator.evaluation.plots import plot_gait_cycle, plot_speed_bars, plot_traces
     from ankle_estimator.evaluation.tables import write_scores_csv
 
@@ -520,8 +521,9 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
                        plot_gait_cycle(phase, img_dir / 'results_gait_cycle.png', main_case)))
     paths['png'] = [p for _, p in images]
     datasets = sorted({s.get('dataset', 'simulated') for s in scores})
-    title = ('the estimators on held-out simulated subjects' if test_set and datasets == ['simulated']
-             else f'the estimators on {", ".join(datasets)} bags')
+    title = ('the estimators on held-out simulated subjects' if held_out_only
+             else f'the estimators on {len(bags)} {", ".join(datasets)} bag{"s" * (len(bags) > 1)}'
+             + (' (the held-out test set and other bags)' if test_set else ''))
     lines = [
         f'# Results: {title}', '',
         'Regenerate everything on this page (tables, CSV, plots) with:', '',
@@ -663,7 +665,8 @@ def evaluate(args, command: str, spec=None) -> dict:
     out = Path(args.out)
     try:
         return write_report(out, scores, tables, merge_phase(results), trace, command, bags,
-                            time.perf_counter() - start, cases[0], test_set, code)
+                            time.perf_counter() - start, cases[0], test_set, code,
+                            held_out_only=bool(args.generate_test_set) and not args.bags)
     except OSError as err:
         raise EvalError(f'{out}: cannot write the results ({one_line(err)})') from None
 
