@@ -285,3 +285,37 @@ def test_sim_bag_writes_one_bag_per_trial(tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
         main([str(tmp_path / 'bad'), '--task', 'walk', '--speed', '9'])
     assert err.value.code == 2
+
+
+def test_sim_bag_cohort_seed_picks_the_cohort_and_is_recorded(tmp_path):
+    from ankle_sim.sim_bag import main, trial_seed
+    from ankle_estimator.io.identity import metadata_trials
+    assert main([str(tmp_path / 'new'), '--cohort-seed', '1000', '--subject', '2',
+                 '--duration', '2']) == 0
+    expected = simulate_trial(get_subject(2, seed=1000), 'walk', 3.0, 2.0, 200.0,
+                              trial_seed(0, 3.0, 1))
+    assert same(read_sensor_bag(tmp_path / 'new').imu['gyro_y'], expected.gyro_y)
+    assert not same(expected.gyro_y, simulate_trial(get_subject(2), 'walk', 3.0, 2.0, 200.0,
+                                                    trial_seed(0, 3.0, 1)).gyro_y)
+    trial = metadata_trials(tmp_path / 'new')[0]
+    assert (trial['cohort_seed'], trial['subject_id']) == (1000, 2)
+
+
+def test_sim_bag_help_shows_defaults_tasks_and_the_subjects_no_model_saw(capsys):
+    from ankle_sim.sim_bag import main
+    with pytest.raises(SystemExit) as done:
+        main(['--help'])
+    assert done.value.code == 0
+    text = ' '.join(capsys.readouterr().out.split())
+    for default in ('(default: walk)', '(default: 3.0)', '(default: 0)', '(default: 30.0)',
+                    '(default: 200.0)', '(default: 1)'):
+        assert default in text, default
+    assert 'sit_to_stand (sit' in text and 'stand-to-sit' in text and '--cohort-seed' in text
+    # what the help claims the shipped models saw is what their sidecars record
+    from ankle_estimator.core.lstm.io import load_model
+    from ankle_estimator.core.lstm.io import default_model_path
+    for case in ('I', 'II', 'III', 'IV'):
+        subjects = load_model(default_model_path(case)).meta['training']['data']['subjects']
+        assert subjects == list(range(26))
+    assert 'trained on indices 0-25 of cohort 0' in text
+    assert 'cohort 0 indices 26 and above' in text
