@@ -262,3 +262,41 @@ def test_the_readme_examples_do_not_write_into_the_tracked_docs():
     commands = [line for line in readme.splitlines() if line.startswith('.venv/bin/')]
     assert any('--generate-test-set' in line for line in commands)
     assert not [line for line in commands if '--out docs' in line]
+
+
+# --- the plots (issue 16, item 16) --------------------------------------------------------------
+def test_identical_estimators_are_drawn_once_and_labelled_so():
+    from ankle_estimator.evaluation.plots import group_label, same_groups
+    curves = {'kf': np.array([1.0, 2.0, np.nan]), 'ekf': np.array([1.0, 2.0, np.nan]),
+              'ukf': np.array([1.0, 2.005, np.nan]), 'lstm': np.array([1.0, 2.5, np.nan]),
+              'hybrid': np.array([1.0, 2.0, 3.0])}
+    groups = same_groups(list(curves), curves.get, 0.01)
+    assert groups == [['kf', 'ekf', 'ukf'], ['lstm'], ['hybrid']]
+    assert group_label(groups[0]) == 'KF = EKF = UKF'
+    assert same_groups(list(curves), curves.get, 0.001)[0] == ['kf', 'ekf']
+
+
+def test_an_off_scale_curve_does_not_set_the_dropout_panels_scale():
+    from ankle_estimator.evaluation.plots import _scale_top
+    assert _scale_top([46.0, 45.0, 7.0, 5.5, 3.0]) == pytest.approx(1.25 * 7.0)
+    assert _scale_top([7.0, 5.5, 3.0]) is None                   # nothing stands out
+    assert _scale_top([np.nan, 4.0]) is None
+
+
+def test_the_trace_shows_a_dropout_when_one_exists():
+    walk = lambda speed, dropout: {'bag_info': {'speed_kmh': speed},           # noqa: E731
+                                   'dropout': np.array([False, dropout])}
+    traces = [None, walk(3.0, False), walk(5.0, True), walk(1.0, True)]
+    assert ev.pick_trace(traces) is traces[2]                  # the dropout nearest 3 km/h
+    assert ev.pick_trace([walk(1.0, False), walk(3.0, False)])['bag_info']['speed_kmh'] == 3.0
+    assert ev.pick_trace([None]) is None
+
+
+def test_every_walking_bag_keeps_a_trace_and_the_evaluated_one_has_its_dropout(evaluated):
+    root, _ = evaluated
+    jobs = ev.plan_jobs(ev.find_bags([root / 'set']), ['kf'], ['IV'], [])
+    assert {Path(j.path).name for j in jobs if j.trace} == {
+        f's{s:02d}_{t}_t1' for s in range(2) for t in ('walk_1.0kmh', 'walk_3.0kmh')}
+    results = [ev.score_bag(j) for j in jobs if j.trace]
+    trace = ev.pick_trace(r.trace for r in results)
+    assert trace['dropout'].any() and trace['bag_info']['task'] == 'walk'

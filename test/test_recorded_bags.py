@@ -133,6 +133,7 @@ def test_loso_training_on_bags_holds_out_each_subject(bags, tmp_path, capsys):
         held_number = sorted(set(data.subjects)).index(held)
         assert held_number not in trained_on                 # never trained on the held-out one
         assert 0.0 < fold['metrics']['all']['theta_offset_free'] < 0.5
+        assert Path(fold['model']).with_name(Path(fold['model']).stem + '_loss.png').is_file()
 
 
 def test_training_on_bags_writes_a_model_with_provenance(bags, tmp_path, capsys):
@@ -145,7 +146,10 @@ def test_training_on_bags_writes_a_model_with_provenance(bags, tmp_path, capsys)
     assert provenance['subjects'] == ['lab/P0', 'lab/P1', 'lab/P2'] and provenance['sim_mix'] == 0.3
     subjects = meta['training']['data']['subjects']
     assert any(s >= train.SIM_SUBJECT_OFFSET for s in subjects)      # simulated trials mixed in
-    assert 'ankle_replay IN OUT --input-case III --model' in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert 'ankle_replay IN OUT --input-case III --model' in out
+    png = tmp_path / 'lstm_caseIII_loss.png'                        # the loss curves beside it
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and f'loss curves {png}' in out
 
 
 def test_bad_training_options_are_one_line_errors(bags, tmp_path, capsys):

@@ -429,8 +429,9 @@ def plan_jobs(bags: list, estimators, cases, calibrations: list,
               sensor_noise: Optional[int] = None) -> list:
     """One job per bag. The first of ``cases`` is the main one; the others run on bags with
     walking only; the calibrated hybrid (main case) where the person has a calibration walk
-    (:func:`calibration_for`)."""
-    jobs, trace_job, best = [], None, math.inf
+    (:func:`calibration_for`). Every bag with a walk keeps a trace for the plot
+    (:func:`pick_trace` chooses one)."""
+    jobs = []
     for path in bags:
         infos = trial_infos(_MetadataOnly(path))
         walking = any(i['task'] == 'walk' for i in infos)
@@ -439,17 +440,21 @@ def plan_jobs(bags: list, estimators, cases, calibrations: list,
         walk = calibration_for(infos[0], path, calibrations) if 'hybrid' in estimators else None
         if walk is not None:
             runs.append((CALIBRATED, 'hybrid', cases[0], str(walk)))
-        job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
-                  grf_dropout=grf_dropout, model=model, known_mass=known_mass,
-                  sensor_noise=sensor_noise)
-        jobs.append(job)
-        for i in infos:
-            distance = abs(i['speed_kmh'] - 3.0) if i['task'] == 'walk' else math.inf
-            if distance < best:
-                trace_job, best = job, distance
-    if trace_job is not None:
-        trace_job.trace = True
+        jobs.append(Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
+                        grf_dropout=grf_dropout, model=model, known_mass=known_mass,
+                        sensor_noise=sensor_noise, trace=walking))
     return jobs
+
+
+def pick_trace(traces) -> Optional[dict]:
+    """The trace to plot among ``traces`` (None for a bag without one): one with a force
+    dropout if any has one, then the walk nearest 3 km/h, then the first."""
+    def rank(k_trace):
+        k, trace = k_trace
+        speed = trace['bag_info']['speed_kmh']
+        return (not trace['dropout'].any(), abs(speed - 3.0) if math.isfinite(speed) else math.inf, k)
+    found = [(k, t) for k, t in enumerate(traces) if t is not None]
+    return min(found, key=rank)[1] if found else None
 
 
 def run_jobs(jobs: list, workers: int, progress: bool = True) -> list:
@@ -661,7 +666,7 @@ def evaluate(args, command: str, spec=None) -> dict:
         raise EvalError('no bag could be scored (bags need /imu and the ground-truth topics)')
     tables = build_tables(scores, cases[0])
     print(tables_markdown(tables))
-    trace = next((r.trace for r in results if r.trace is not None), None)
+    trace = pick_trace(r.trace for r in results)
     out = Path(args.out)
     try:
         return write_report(out, scores, tables, merge_phase(results), trace, command, bags,

@@ -315,6 +315,21 @@ def evaluate_model(module, meta, trials, var_calibration: str) -> dict:
     return evaluate(module, data, out_norm, meta['outputs']['var_scale'][var_calibration])
 
 
+def _loss_png(model_path: Path) -> Path:
+    """Where the loss curves of the model ``model_path`` go: ``<model>_loss.png`` beside it."""
+    return model_path.with_name(model_path.stem + '_loss.png')
+
+
+def _save(stem: Path, module, meta: dict) -> Path:
+    """Save the model (weights and sidecar, :func:`save_model`) and its loss curves."""
+    from ankle_estimator.training.loss_plot import plot_loss_curves
+    path = save_model(stem, module, meta)
+    training = meta['training']
+    plot_loss_curves(training['history'], training['best_epoch'], _loss_png(path),
+                     f'ankle_train: {path.name} (input case {meta["input_case"]})')
+    return path
+
+
 def run_subject(trials, case, args, log, calibration_trials=(), test_trials=()):
     """Subject-specific validation (the paper): train, validate, test on new subjects, save."""
     train_idx, val_idx, _ = ds.split_trials(trials, 'subject', seed=args.seed)
@@ -329,8 +344,8 @@ def run_subject(trials, case, args, log, calibration_trials=(), test_trials=()):
                     f'{ds.TEST_SPEEDS_KMH} km/h, 20 s each, 2 force dropouts of 1 s',
             'var_calibration': 'new_subject', 'metrics': metrics}
         log(f'case {case} new subjects (cross-subject): {_fmt(metrics["all"])}')
-    path = save_model(Path(args.out) / f'lstm_case{case}', module, meta)
-    log(f'wrote {path} and {path.with_suffix(".json")}')
+    path = _save(Path(args.out) / f'lstm_case{case}', module, meta)
+    log(f'wrote {path}, {path.with_suffix(".json")} and its loss curves {_loss_png(path)}')
 
 
 def run_loso(trials, case, args, log, calibration_trials=()):
@@ -413,8 +428,8 @@ def run_bags(data, sim, case, args, log, held_out=None) -> dict:
         meta['validation'] = {'mode': f'by subject: held out {val_names}', 'metrics': metrics}
         log(f'case {case} validation (held-out subjects {", ".join(val_names)}): '
             f'{_fmt(metrics["all"])}')
-        path = save_model(Path(args.out) / f'lstm_case{case}', module, meta)
-        log(f'wrote {path} and {path.with_suffix(".json")}')
+        path = _save(Path(args.out) / f'lstm_case{case}', module, meta)
+        log(f'wrote {path}, {path.with_suffix(".json")} and its loss curves {_loss_png(path)}')
         return {}
     folds = {}
     for held in held_out if held_out is not None else names[:args.folds or None]:
@@ -426,8 +441,8 @@ def run_bags(data, sim, case, args, log, held_out=None) -> dict:
         metrics = evaluate_model(module, meta, [trials[i] for i in by_subject[held]], 'new_subject')
         meta['validation'] = {'mode': f'leave one subject out: {held} held out, early '
                                       f'stopping on {val_name}', 'metrics': metrics}
-        path = save_model(Path(args.out) / 'loso' / f'lstm_case{case}_without_{_fold_name(held)}',
-                          module, meta)
+        path = _save(Path(args.out) / 'loso' / f'lstm_case{case}_without_{_fold_name(held)}',
+                     module, meta)
         folds[held] = {'metrics': metrics, 'model': str(path),
                        'best_epoch': meta['training']['best_epoch'],
                        'epochs_run': meta['training']['epochs_run']}
