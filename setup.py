@@ -13,6 +13,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+        ('share/' + PACKAGE + '/viz', glob('viz/*.rviz') + glob('viz/*.json')),
     ],
     package_data={'ankle_estimator': ['models/*.safetensors', 'models/*.json']},
     include_package_data=True,

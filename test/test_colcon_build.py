@@ -30,9 +30,13 @@ def test_colcon_build_installs_console_scripts(tmp_path):
     assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
     lib = ws / 'install' / 'ankle_estimator' / 'lib' / 'ankle_estimator'
     for script in ('sim_node', 'hybrid_node', 'ankle_record', 'ankle_sim_bag', 'ankle_replay',
-                   'ankle_eval', 'ankle_train'):
+                   'ankle_calibrate', 'ankle_eval', 'ankle_train'):
         assert (lib / script).is_file(), f'{script} not installed to lib/ankle_estimator'
-    assert (ws / 'install' / 'ankle_estimator' / 'share' / 'ankle_estimator' / 'package.xml').is_file()
+    share = ws / 'install' / 'ankle_estimator' / 'share' / 'ankle_estimator'
+    for name in ('package.xml', 'config/hybrid_node.yaml', 'config/sim_node.yaml',
+                 'launch/estimator.launch.py', 'launch/sim_estimator.launch.py', 'viz/ankle.rviz',
+                 'viz/ankle_foxglove.json'):
+        assert (share / name).is_file(), f'{name} not installed to share/ankle_estimator'
     env = dict(os.environ, ROS_DOMAIN_ID='3', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     helped = subprocess.run([str(lib / 'sim_node'), '--help'], capture_output=True, text=True,
                             timeout=60, env=env)
