@@ -44,3 +44,9 @@ def ankle_eval() -> int:
     with _quiet_interrupt('ankle_eval', 130):
         from ankle_estimator.evaluation.evaluate import main
         return main()
+
+
+def ankle_calibrate() -> int:
+    with _quiet_interrupt('ankle_calibrate', 130):
+        from ankle_estimator.replay.calibrate import main
+        return main()

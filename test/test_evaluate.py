@@ -47,7 +47,9 @@ def test_test_set_has_every_trial_and_a_calibration_walk_per_subject(evaluated):
     assert ev.find_bags([root / 'set']) == sorted(
         (root / 'set' / n for n in expected if not n.startswith('calibration')),
         key=lambda p: p.name)
-    assert set(ev.calibration_bags(root / 'set' / 'calibration')) == {0, 1}
+    walks = ev.calibration_bags(root / 'set' / 'calibration')
+    assert {info['person'] for info, _ in walks} == {'simulated/cohort1000/s0',
+                                                     'simulated/cohort1000/s1'}
 
 
 def test_test_set_refuses_a_foreign_folder(tmp_path):
@@ -85,7 +87,7 @@ def test_per_trial_scores_cover_every_bag_estimator_and_case(evaluated):
 def test_markdown_csv_and_png_outputs(evaluated):
     root, paths = evaluated
     md = (root / 'out' / 'results.md').read_text()
-    assert md.splitlines()[0].startswith('# Results')
+    assert md.splitlines()[0] == '# Results: the estimators on held-out simulated subjects'
     assert '```\nankle_eval --generate-test-set set\n```' in md
     for title in ('Table II', 'Table III', 'per walking speed', 'per input case', 'per subject',
                   'inside force-dropout windows', '95 % interval', 'offset-free'):
@@ -249,3 +251,124 @@ def test_the_published_figures_hold_on_a_rerun_of_some_of_their_trials(tmp_path)
         for metric in ('grf_nrmse_sensor', 'grf_nrmse_dropout', 'ankle_nrmse_offset_free', 'ankle_nrmse'):
             assert float(row[metric]) == pytest.approx(old[metric], rel=0.02, abs=0.02), \
                 (row['bag'], row['estimator'], metric)
+# --- who a bag records: one rule, calibration walks matched by the person (issue 16, item 4) ----
+def _sim_bag(path, subject=0, cohort_seed=0, duration=2.0):
+    from ankle_estimator.io.bags import write_trial_bag
+    from ankle_sim.cohort import get_subject
+    from ankle_sim.simulate import simulate_trial
+    trial = simulate_trial(get_subject(subject, seed=cohort_seed), 'walk', 3.0, duration, 100.0, 5)
+    return write_trial_bag(path, trial)
+
+
+def _drop_cohort_seed(bag):
+    """The metadata of a bag written before the cohort seed was recorded."""
+    import yaml
+    from ankle_estimator.io.bags import TRIALS_KEY
+    meta = bag / 'metadata.yaml'
+    data = yaml.safe_load(meta.read_text())
+    custom = data['rosbag2_bagfile_information']['custom_data']
+    trials = json.loads(custom[TRIALS_KEY])
+    for t in trials:
+        del t['cohort_seed']
+    custom[TRIALS_KEY] = json.dumps(trials)
+    meta.write_text(yaml.safe_dump(data))
+
+
+def test_identity_is_one_rule_for_eval_and_training(tmp_path):
+    from ankle_estimator.io.identity import metadata_trials, trial_identities
+    from ankle_estimator.training.bag_trials import trial_from_bag
+    paper = _sim_bag(tmp_path / 's00_walk_3.0kmh_t1')
+    other = _sim_bag(tmp_path / 'other' / 's00_walk_3.0kmh_t1', cohort_seed=1000)
+    info = trial_infos_of(paper)
+    assert (info['dataset'], info['subject'], info['person']) == ('simulated', 0,
+                                                                   'simulated/cohort0/s0')
+    assert trial_infos_of(other)['person'] == 'simulated/cohort1000/s0'
+    assert trial_from_bag(paper, 100.0)[1]['subject'] == 'simulated/cohort0/s0'
+    assert trial_from_bag(other, 100.0)[1]['subject'] == 'simulated/cohort1000/s0'
+    (tmp_path / 's00_walk_3.0kmh_t1.json').write_text(json.dumps({'dataset': 'lab', 'subject': 'P1'}))
+    assert trial_infos_of(paper)['person'] == 'lab/P1'
+    assert trial_from_bag(paper, 100.0)[1]['subject'] == 'lab/P1'
+    _drop_cohort_seed(other)
+    assert metadata_trials(other)[0]['subject_id'] == 0
+    assert trial_identities(other, metadata_trials(other))[0]['person'] is None
+
+
+def trial_infos_of(path):
+    return ev.trial_infos(ev._MetadataOnly(Path(path)))[0]
+
+
+def test_calibration_walks_are_matched_by_person_and_a_mismatch_is_refused(evaluated, tmp_path):
+    root, _ = evaluated
+    walks = ev.calibration_bags(root / 'set' / 'calibration')        # cohort 1000, s0 and s1
+    same = root / 'set' / 's00_walk_3.0kmh_t1'
+    assert ev.calibration_for(trial_infos_of(same), same, walks).name == 's00_calibration'
+    paper = _sim_bag(tmp_path / 's00_walk_3.0kmh_t1')                  # cohort 0, subject 0
+    with pytest.raises(ev.EvalError, match='simulated/cohort1000/s0 but .* is simulated/cohort0/s0'):
+        ev.calibration_for(trial_infos_of(paper), paper, walks)
+    stranger = _sim_bag(tmp_path / 's05_walk_3.0kmh_t1', subject=5)      # no walk of subject 5
+    assert ev.calibration_for(trial_infos_of(stranger), stranger, walks) is None
+    _drop_cohort_seed(paper)                          # who it is is not recorded: refused too
+    with pytest.raises(ev.EvalError, match='identity not recorded'):
+        ev.calibration_for(trial_infos_of(paper), paper, walks)
+    # the command line: one line, exit code 1, before any replay
+    paper = _sim_bag(tmp_path / 'bags' / 's00_walk_3.0kmh_t1')
+    out = subprocess.run([SCRIPT, str(paper), '--calibration-dir', str(root / 'set' / 'calibration'),
+                          '--estimators', 'hybrid', '--out', str(tmp_path / 'out'),
+                          '--no-progress'], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1 and out.stderr.count('\n') == 1, out.stderr
+    assert 'not the same person' in out.stderr and not (tmp_path / 'out').exists()
+
+
+def test_the_title_says_held_out_only_for_the_test_set_alone(evaluated, tmp_path):
+    """Bags of the training cohort next to the test set are not "held-out subjects" (item 14)."""
+    root, _ = evaluated
+    paper = _sim_bag(tmp_path / 'paper' / 's00_walk_3.0kmh_t1', duration=4.0)
+    args = ev.parse_args([str(paper), '--estimators', 'kf', '--cases', 'IV', '--out',
+                          str(tmp_path / 'out'), '--jobs', '1', '--no-progress'])
+    md = ev.evaluate(args, 'ankle_eval paper')['md'].read_text()
+    assert md.splitlines()[0] == '# Results: the estimators on 1 simulated bag'
+
+
+def test_the_readme_examples_do_not_write_into_the_tracked_docs():
+    readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
+    commands = [line for line in readme.splitlines() if line.startswith('.venv/bin/')]
+    assert any('--generate-test-set' in line for line in commands)
+    assert not [line for line in commands if '--out docs' in line]
+
+
+# --- the plots (issue 16, item 16) --------------------------------------------------------------
+def test_identical_estimators_are_drawn_once_and_labelled_so():
+    from ankle_estimator.evaluation.plots import group_label, same_groups
+    curves = {'kf': np.array([1.0, 2.0, np.nan]), 'ekf': np.array([1.0, 2.0, np.nan]),
+              'ukf': np.array([1.0, 2.005, np.nan]), 'lstm': np.array([1.0, 2.5, np.nan]),
+              'hybrid': np.array([1.0, 2.0, 3.0])}
+    groups = same_groups(list(curves), curves.get, 0.01)
+    assert groups == [['kf', 'ekf', 'ukf'], ['lstm'], ['hybrid']]
+    assert group_label(groups[0]) == 'KF = EKF = UKF'
+    assert same_groups(list(curves), curves.get, 0.001)[0] == ['kf', 'ekf']
+
+
+def test_an_off_scale_curve_does_not_set_the_dropout_panels_scale():
+    from ankle_estimator.evaluation.plots import _scale_top
+    assert _scale_top([46.0, 45.0, 7.0, 5.5, 3.0]) == pytest.approx(1.25 * 7.0)
+    assert _scale_top([7.0, 5.5, 3.0]) is None                   # nothing stands out
+    assert _scale_top([np.nan, 4.0]) is None
+
+
+def test_the_trace_shows_a_dropout_when_one_exists():
+    walk = lambda speed, dropout: {'bag_info': {'speed_kmh': speed},           # noqa: E731
+                                   'dropout': np.array([False, dropout])}
+    traces = [None, walk(3.0, False), walk(5.0, True), walk(1.0, True)]
+    assert ev.pick_trace(traces) is traces[2]                  # the dropout nearest 3 km/h
+    assert ev.pick_trace([walk(1.0, False), walk(3.0, False)])['bag_info']['speed_kmh'] == 3.0
+    assert ev.pick_trace([None]) is None
+
+
+def test_every_walking_bag_keeps_a_trace_and_the_evaluated_one_has_its_dropout(evaluated):
+    root, _ = evaluated
+    jobs = ev.plan_jobs(ev.find_bags([root / 'set']), ['kf'], ['IV'], [])
+    assert {Path(j.path).name for j in jobs if j.trace} == {
+        f's{s:02d}_{t}_t1' for s in range(2) for t in ('walk_1.0kmh', 'walk_3.0kmh')}
+    results = [ev.score_bag(j) for j in jobs if j.trace]
+    trace = ev.pick_trace(r.trace for r in results)
+    assert trace['dropout'].any() and trace['bag_info']['task'] == 'walk'
