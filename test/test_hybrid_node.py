@@ -141,9 +141,11 @@ class Rig(NodeRig):
         return self.spin_until(lambda: len(self.estimates) > n, timeout)
 
     def fresh_diagnostics(self):
-        """Wait for a /diagnostics message published after this call."""
-        n = len(self.diagnostics)
-        assert self.spin_until(lambda: len(self.diagnostics) > n, 3.0)
+        """Wait for a /diagnostics message taken after this call (its stamp says when: the node
+        publishes them from a thread of its own, one taken earlier may still be on its way)."""
+        now = time.time()
+        assert self.spin_until(lambda: self.diagnostics and _seconds(self.diagnostics[-1].header)
+                               > now, 3.0)
 
     def status(self, name: str) -> dict:
         """Level, message and values of status ``name`` in the latest /diagnostics."""

@@ -17,6 +17,7 @@ sample skipped; a non-finite estimate is never published (the estimator is reset
 """
 import functools
 import sys
+import threading
 import time
 from typing import Dict, Optional, Tuple
 
@@ -110,6 +111,8 @@ class HybridNode(Node):
         self._step_stats, self._step_cpu_stats = DurationStats(), DurationStats()
         self._proc_stats, self._lat_stats = DurationStats(), DurationStats()
         self._latest = (None, None, 0, 0)   # (estimate, knee, stamp sec, nanosec) of the newest
+        self._state_lock = threading.Lock()  # the estimator, assembler and statistics: the
+        #                                      executor's callbacks vs the diagnostics thread
         self._rate_counts = {}
         self._output_counts = {}
         self._accept_counts = {}          # sensor -> (received, accepted, rejected) last period
@@ -165,7 +168,8 @@ class HybridNode(Node):
 
     def _feed(self, sensor, stamp, values, frame_id):
         try:
-            self._assembler.feed(sensor, stamp, values, frame_id, now=self._now())
+            with self._state_lock:
+                self._assembler.feed(sensor, stamp, values, frame_id, now=self._now())
             if self._pending is not None and self._assembler.is_complete(self._pending_stamp):
                 self._process_pending()
         except Exception as exc:   # noqa: BLE001
@@ -201,15 +205,16 @@ class HybridNode(Node):
         """Estimate and publish the held IMU sample; an exception skips it (and resets)."""
         sample, self._pending = self._pending, None
         self._wait_timer.cancel()
-        try:
-            self._estimate_and_publish(*sample)
-        except Exception as exc:   # noqa: BLE001
-            self._skipped += 1
-            self._failed('sample', exc)
+        with self._state_lock:
             try:
-                self._reset_estimator()
-            except Exception as again:   # noqa: BLE001
-                self._failed('reset', again)
+                self._estimate_and_publish(*sample)
+            except Exception as exc:   # noqa: BLE001
+                self._skipped += 1
+                self._failed('sample', exc)
+                try:
+                    self._reset_estimator()
+                except Exception as again:   # noqa: BLE001
+                    self._failed('reset', again)
 
     def _reset_estimator(self):
         """Reset the estimator, keeping the count of its own re-initializations."""
@@ -294,8 +299,10 @@ class HybridNode(Node):
 
     def _publish_diagnostics(self):
         try:
-            self._pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
-                                                    self._diagnostic_statuses(), self.get_name()))
+            stamp = self.get_clock().now().to_msg()     # when the values below were taken
+            with self._state_lock:
+                statuses = self._diagnostic_statuses()
+            self._pub_diag.publish(diagnostic_array(stamp, statuses, self.get_name()))
         except Exception as exc:   # noqa: BLE001
             self._failed('diagnostics', exc)
 

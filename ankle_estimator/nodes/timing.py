@@ -3,8 +3,7 @@
 :class:`DurationStats` stores each duration of the current window in a preallocated array (one
 item assignment per sample); :meth:`~DurationStats.roll` summarizes the window and folds it into
 a run-long histogram of 1 microsecond bins (longer durations land in the last bin; the exact
-maximum is kept), so both the window's and the whole run's percentiles are available. Recording
-and rolling may happen on different threads.
+maximum is kept), so both the window's and the whole run's percentiles are available.
 
 :class:`PeriodicThread` calls a function on its own thread every period of the monotonic clock:
 hybrid_node's /diagnostics and markers, which must keep their period whatever the executor's
@@ -25,14 +24,9 @@ class DurationStats:
         self._total = np.zeros(max_us + 1, dtype=np.int64)
         self._total_max_us = 0.0
         self._window_max_us = 0.0
-        self._lock = threading.Lock()
 
     def record_ns(self, ns: int) -> None:
         """Add one duration [ns] (beyond the window's capacity only the maximum is kept)."""
-        with self._lock:
-            self._record(ns)
-
-    def _record(self, ns: int) -> None:
         if self._n < len(self._window):
             self._window[self._n] = ns // 1000
             self._n += 1
@@ -42,10 +36,6 @@ class DurationStats:
     def roll(self, prefix: str) -> Dict[str, float]:
         """Summaries of the window (``prefix_p50_us``, ``_p99_us``, ``_max_us``, ``_count``) and
         of the whole run (``prefix_total_...``); then start a new window."""
-        with self._lock:
-            return self._roll(prefix)
-
-    def _roll(self, prefix: str) -> Dict[str, float]:
         w = np.minimum(self._window[:self._n], len(self._total) - 1)
         self._total += np.bincount(w, minlength=len(self._total))
         self._total_max_us = max(self._total_max_us, self._window_max_us)
