@@ -146,11 +146,17 @@ def test_a_few_adam_steps_lower_the_end_to_end_loss(model_path):
 
 @pytest.mark.slow
 def test_train_e2e_writes_a_loadable_fine_tuned_model(model_path, tmp_path):
-    section = te.train_e2e(model_path, tmp_path / 'e2e', minutes=0.1, seed=0, lr=3e-3, batch=3,
-                           eval_every=2, val_subjects=1, train_subjects=1, quick=True, log=lambda m: None)
-    assert section['batches_run'] >= 2
-    assert section['best_val']['loss'] <= section['start_val']['loss']
+    # (a wall-clock budget: one validated batch is all this asks for, even on a busy machine)
+    section = te.train_e2e(model_path, tmp_path / 'e2e', minutes=0.3, seed=0, lr=3e-3, batch=3,
+                           eval_every=1, val_subjects=1, train_subjects=1, quick=True, log=lambda m: None)
+    assert section['batches_run'] >= 1 and len(section['history']) >= 2
+    losses = [h['val']['loss'] for h in section['history']]
+    assert section['best_val']['loss'] == min(losses) and section['start_val']['loss'] == losses[0]
     trained = load_model(tmp_path / 'e2e')
+    # the file holds the best state (not the last one): its validation loss is best_val's
+    val = te.make_windows(trained, [12], 1, HybridConfig(), hybrid_filter_config(), quick=True)
+    again = te._evaluate(te.EndToEnd(trained, HybridConfig(), hybrid_filter_config(), 1e-3, 3.0), val, 3)
+    assert again['loss'] == pytest.approx(section['best_val']['loss'], rel=1e-5)
     assert trained.meta['end_to_end']['fine_tuned'] is True
     assert trained.meta['end_to_end']['hybrid_config'] == HybridConfig().__dict__
     HybridEstimator(tmp_path / 'e2e.safetensors', 'IV').step(measurements_from_trial(_trial(duration=1.0))[0])
