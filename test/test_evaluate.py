@@ -175,3 +175,42 @@ def test_cli_errors_are_one_line(tmp_path):
         assert proc.returncode == 1
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith('ankle_eval: error: ') and name in lines[0]
+
+
+def test_remapped_bag_and_recorded_estimates_are_scored(tmp_path):
+    """--remap: a bag under the user's topic names scores as the contract bag; --estimators
+    recorded scores the estimates a bag holds (here a replay's, beside the input's truth), the
+    same as the estimator that made them."""
+    from rosbags.rosbag2 import Reader, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from ankle_estimator import contract as c
+    from ankle_estimator.io.bags import write_trial_bag
+    from ankle_estimator.replay.cli import replay
+    from ankle_sim.cohort import get_subject
+    from ankle_sim.simulate import simulate_trial
+    store = get_typestore(Stores.ROS2_JAZZY)
+    trial = simulate_trial(get_subject(2), 'walk', 2.0, duration_s=6.0, seed=4)
+    bag = write_trial_bag(tmp_path / 's02_walk_2.0kmh_t1', trial)
+    replay(bag, tmp_path / 'replayed', estimator='ukf', progress=False)
+    names = {c.IMU: '/prosthesis/imu', c.GRF_TRUTH: '/plate/wrench'}
+    merged = tmp_path / 'theirs'
+    with Writer(merged, version=9) as writer:     # the sensors, truth and estimates in one bag
+        for source in (bag, tmp_path / 'replayed'):
+            with Reader(source) as reader:
+                conns = {x.id: writer.add_connection(names.get(x.topic, x.topic), x.msgtype,
+                                                     typestore=store) for x in reader.connections}
+                for conn, log_ns, raw in reader.messages():
+                    writer.write(conns[conn.id], log_ns, raw)
+    runs = [('ukf', 'ukf', 'IV', None), (ev.RECORDED, ev.RECORDED, 'IV', None)]
+    plain = ev.score_bag(ev.Job(str(bag), runs[:1]))
+    args = ev.parse_args([str(merged), '--remap', '/prosthesis/imu:=/imu',
+                          '-r', '/grf/ground_truth:=/plate/wrench'])
+    theirs = ev.score_bag(ev.Job(str(merged), runs, remap=args.remap))
+    assert not plain.warnings and not theirs.warnings
+    by = {s['estimator']: s for s in theirs.scores}
+    for key in ('ankle_nrmse', 'grf_nrmse', 'grf_nrmse_dropout', 'grf_cov95', 'n_scored'):
+        assert by['ukf'][key] == plain.scores[0][key] or (
+            math.isnan(by['ukf'][key]) and math.isnan(plain.scores[0][key]))
+        assert by[ev.RECORDED][key] == pytest.approx(by['ukf'][key], rel=1e-9, nan_ok=True), key
+    missing = ev.score_bag(ev.Job(str(bag), runs[1:]))
+    assert not missing.scores and 'nothing recorded to score' in missing.warnings[0]

@@ -34,6 +34,7 @@ DOMAIN = 73
 NODE_PARAMS = {'input_case': 'III', 'max_wait_s': 0.02, 'estimator': 'hybrid'}
 SIM_PARAMS = {'duration_s': 6.0, 'rate_hz': 200.0, 'seed': 5, 'subject': 2,
               'dropout_windows': [2.0, 2.7], 'wait_for_subscribers': 1}
+ESTIMATE_TOPICS = ('/ankle/estimate', '/grf/estimate', '/ankle/estimate/std', '/grf/estimate/std')
 SINK_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)   # every estimate
 
 
@@ -77,7 +78,7 @@ def live_run(tmp_path_factory):
     node = HybridNode(estimator=tap, context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in NODE_PARAMS.items()])
     writer = StreamWriter(bag)
-    recorder = recorder_class()(writer, context=context)
+    recorder = recorder_class()(writer, context=context, extra=ESTIMATE_TOPICS)
     sink = rclpy.create_node('live_sink', context=context)
     live = {}
 
@@ -137,3 +138,20 @@ def test_replay_reproduces_the_live_estimates_to_numerical_noise(live_run):
     difference = np.abs(values - expected).max(axis=0)
     assert np.all(difference < 1e-9), f'max |replay - live| (theta, theta_dot, torque) {difference}'
 
+
+
+def test_the_recorded_live_estimates_score_as_their_replay(live_run):
+    """ankle_eval --estimators recorded on the recording (the live node's estimates recorded
+    beside the ground truth) scores them, and exactly as the replayed hybrid."""
+    from ankle_estimator.evaluation.evaluate import Job, score_bag
+    bag, live, _ = live_run
+    runs = [('recorded', 'recorded', 'III', None), ('hybrid', 'hybrid', 'III', None)]
+    result = score_bag(Job(str(bag), runs, main_case='III'))
+    assert not result.warnings
+    recorded, replayed = (next(s for s in result.scores if s['estimator'] == name)
+                          for name in ('recorded', 'hybrid'))
+    assert recorded['n_scored'] > 0.6 * len(live) and recorded['n_dropout'] > 100
+    for key in ('ankle_nrmse', 'ankle_nrmse_offset_free', 'grf_nrmse', 'grf_nrmse_dropout',
+                'grf_cov95', 'ankle_cov95'):
+        assert recorded[key] == pytest.approx(replayed[key], rel=1e-6, abs=1e-9), key
+    assert 0 < recorded['grf_nrmse'] < 5.0 and 0 < recorded['ankle_nrmse'] < 20.0

@@ -488,3 +488,47 @@ def test_grf_and_grf_estimate_torque_y_share_the_rep103_sign(trial, own_bag, bas
     forefoot = cop > 0.08
     assert forefoot.sum() > 50
     assert np.all(measured[forefoot] < 0) and np.all(estimated[forefoot] < 0)
+
+
+def _renamed(src, dst, names):
+    """A copy of bag ``src`` with topics renamed by ``names`` {old: new}."""
+    with Reader(src) as reader, Writer(dst, version=9) as writer:
+        conns = {}
+        for conn in reader.connections:
+            conns[conn.id] = writer.add_connection(names.get(conn.topic, conn.topic), conn.msgtype,
+                                                   typestore=JAZZY)
+        for conn, log_ns, raw in reader.messages():
+            writer.write(conns[conn.id], log_ns, raw)
+    return dst
+
+
+def test_remapped_topic_names_and_the_score_against_the_truth(own_bag, baseline, tmp_path, capsys):
+    """A bag recorded under the user's names replays with --remap (either direction, -r too)
+    to the same estimates; ankle_replay then prints its score against the bag's ground truth."""
+    names = {c.IMU: '/prosthesis/imu', c.GRF: '/prosthesis/wrench', c.ANKLE_TRUTH: '/mocap/ankle',
+             c.GRF_TRUTH: '/plate/wrench'}
+    theirs = _renamed(own_bag, tmp_path / 'theirs', names)
+    assert main([str(theirs), str(tmp_path / 'none'), '--estimator', 'ukf', '--no-progress']) == 1
+    assert 'no /imu messages' in capsys.readouterr().err
+    args = [str(theirs), str(tmp_path / 'out'), '--estimator', 'ukf', '--no-progress',
+            '--remap', '/prosthesis/imu:=/imu', '-r', '/grf:=/prosthesis/wrench',
+            '-r', 'mocap/ankle:=/ankle/ground_truth', '--remap', '/grf/ground_truth:=/plate/wrench']
+    assert main(args) == 0
+    assert_same_estimates(baseline, read_output(tmp_path / 'out'))
+    out = capsys.readouterr().out
+    score = [line for line in out.splitlines() if 'against the ground truth' in line]
+    assert len(score) == 1 and 'inside force dropouts' in score[0]
+    # the same figure as computed here from the output and the truth
+    from ankle_estimator.core import metrics
+    from ankle_estimator.io.bags import align_to_imu, read_sensor_bag
+    truth = align_to_imu(read_sensor_bag(own_bag)).values['grf_z_true']
+    nrmse = metrics.nrmse_pct(truth, estimates(baseline)['grf_z'])
+    assert f'F_z {nrmse:.2f} % (' in score[0]
+    # no score line without ground truth; a rule without a contract topic is a usage error
+    no_truth = write_foreign_bag(tmp_path / 'no_truth', simulate_trial(
+        get_subject(1), 'walk', 3.0, duration_s=3.0, seed=2), truth=False)
+    assert main([str(no_truth), str(tmp_path / 'out2'), '--estimator', 'ukf', '--no-progress']) == 0
+    assert 'against the ground truth' not in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_:
+        main([str(theirs), str(tmp_path / 'out3'), '-r', '/a:=/b'])
+    assert exit_.value.code == 2 and 'exactly one side must be a contract topic' in capsys.readouterr().err

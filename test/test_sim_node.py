@@ -314,3 +314,31 @@ def test_recorded_30s_run_has_every_sample_of_every_topic(tmp_path, rate):
                 rec.kill()
     print(sim_out.strip().splitlines()[-1])
     check_bag_equals_simulation(tmp_path / 'bag', params, int(30 * rate))
+
+
+@pytest.mark.ros
+def test_recorder_remaps_the_users_topic_names_to_the_contract(tmp_path):
+    """sim_node publishing its IMU as /prosthesis/imu; ankle_record --remap records it as /imu
+    (the bag follows the contract, replay and eval read it without options)."""
+    env = ros_env(75)
+    log = tmp_path / 'rec.log'
+    with open(log, 'w') as rec_log:
+        rec = subprocess.Popen([BIN / 'ankle_record', tmp_path / 'bag', '--no-truth', '--duration',
+                                '6', '-r', '/prosthesis/imu:=/imu'], env=env, stdout=rec_log,
+                               stderr=subprocess.STDOUT)
+        try:
+            wait_for_text(log, 'recording', rec)
+            sim = subprocess.run([BIN / 'sim_node', '--ros-args', '-r', 'imu:=/prosthesis/imu',
+                                  '-p', 'duration_s:=1.0', '-p', 'publish_truth:=false',
+                                  '-p', 'wait_for_subscribers:=1'],
+                                 env=env, capture_output=True, text=True, timeout=30)
+            assert sim.returncode == 0, sim.stderr
+            assert rec.wait(timeout=20) == 0, log.read_text()
+        finally:
+            if rec.poll() is None:
+                rec.kill()
+    from rosbags.rosbag2 import Reader
+    with Reader(tmp_path / 'bag') as reader:
+        topics = {conn.topic for conn in reader.connections}
+    assert c.IMU in topics and '/prosthesis/imu' not in topics
+    assert len(read_sensor_bag(tmp_path / 'bag').imu) == 200

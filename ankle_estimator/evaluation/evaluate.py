@@ -25,6 +25,12 @@ list that :func:`ankle_estimator.io.bags.write_trial_bag` stores in the bag's me
 either, the bag's name (``walk``/``run``/``sit``, ``<v>kmh``, ``s<N>``/``subject<N>``); what
 nothing says is "unknown". Simulated bags are dataset "simulated".
 
+``--estimators recorded`` scores the estimates already in each bag (``/ankle/estimate`` and
+``/grf/estimate``, e.g. a live hybrid_node recorded by ``ankle_record --topics ...`` beside the
+ground truth, or an ``ankle_replay`` output bag with its input's truth) instead of running an
+estimator: each estimate is matched to the IMU sample of its stamp. ``--remap FROM:=TO`` reads
+contract topics under other names (:mod:`ankle_estimator.io.remap`).
+
 Force-sensor dropouts: simulated bags have their own; ``--grf-dropout A:B`` removes the /grf
 messages between fractions A and B of every bag's duration before it is replayed (real
 recordings have none), so that "in dropout" can be scored on any bag.
@@ -52,9 +58,11 @@ from ankle_estimator import contract as c
 from ankle_estimator.core import metrics
 from ankle_estimator.core.factory import ESTIMATORS, INPUT_CASES
 from ankle_estimator.interface import one_line
+from ankle_estimator.io.remap import add_remap_argument, parse_remaps
 
 PROG = 'ankle_eval'
 CALIBRATED = 'hybrid+cal'         # label of the hybrid calibrated on the subject's walk
+RECORDED = 'recorded'             # the estimates a bag holds, scored as they are
 WARMUP_S = 2.0                 # not scored at the start of every bag [s]
 SHORT_WARMUP_S = 0.3           # ... of a bag shorter than SHORT_BAG_S [s]
 SHORT_BAG_S = 10.0
@@ -215,6 +223,7 @@ class Job:
     model: Optional[str] = None  # LSTM model of lstm and hybrid (None: the shipped default)
     known_mass: bool = False     # configure each bag's body mass (its metadata) on the estimators
     sensor_noise: Optional[int] = None   # seed: add the simulator's sensor noise to the sensors
+    remap: Optional[dict] = None  # {contract topic: its name in the bags}
 
 
 @dataclass
@@ -304,7 +313,7 @@ def score_bag(job: Job) -> BagResult:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
         try:
-            bag = read_sensor_bag(job.path)
+            bag = read_sensor_bag(job.path, remap=job.remap)
         except BagError as err:
             out.warnings.append(f'skipped: {err}')
             return out
@@ -341,6 +350,17 @@ def score_bag(job: Job) -> BagResult:
     main_case = bag_case if job.main_case == AUTO_CASE else job.main_case
     for label, name, case, calibration in job.runs:
         case = bag_case if case == AUTO_CASE else case
+        if name == RECORDED:
+            recorded = _recorded(job, stamp_ns)
+            if recorded is None:
+                out.warnings.append(f'{job.path}: no {c.ANKLE_ESTIMATE} and {c.GRF_ESTIMATE} '
+                                    f'in the bag, nothing recorded to score')
+                continue
+            case = main_case        # whatever case the recording's node ran: the main tables
+            est_theta, est_grf, std_theta, std_grf = recorded
+            _score_units(out, job, label, case, main_case, units, truth_theta, truth_grf,
+                         est_theta, est_grf, std_theta, std_grf, dropout_all, stamp_ns)
+            continue
         try:
             mass = trials[0].get('body_mass_kg') if job.known_mass else None
             if mass is not None and not math.isfinite(mass):
@@ -362,25 +382,49 @@ def score_bag(job: Job) -> BagResult:
         std_grf = np.full(len(stamp_ns), np.nan)
         est_theta[idx], est_grf[idx] = s.theta, s.grf_z
         std_theta[idx], std_grf[idx] = _std(s.covariance, 0), _std(s.covariance, 2)
-        for k, info, inside, warm in units:
-            scored = warm[inside]
-            row = _score(truth_theta[inside], truth_grf[inside], est_theta[inside],
-                         est_grf[inside], std_theta[inside], std_grf[inside], scored,
-                         dropout_all[inside])
-            row.update(bag=Path(job.path).name, trial=k, dataset=info['dataset'],
-                       task=info['task'],
-                       speed_kmh=info['speed_kmh'], subject=info['subject'], estimator=label,
-                       case=case, main=case == main_case, n_imu=int(inside.sum()),
-                       n_estimates=int(np.isfinite(est_theta[inside]).sum()))
-            out.scores.append(row)
-            if info['task'] == 'walk' and case == main_case:
-                _add_phase(out.phase, label, truth_theta[inside], truth_grf[inside],
-                           est_theta[inside], est_grf[inside], scored, dropout_all[inside])
-        if job.trace and case == main_case:
-            out.trace = _add_trace(out.trace, label, units, stamp_ns, truth_theta, truth_grf,
-                                   est_theta, est_grf, std_theta, std_grf, dropout_all)
+        _score_units(out, job, label, case, main_case, units, truth_theta, truth_grf,
+                     est_theta, est_grf, std_theta, std_grf, dropout_all, stamp_ns)
     out.seconds = time.perf_counter() - start
     return out
+
+
+def _recorded(job: Job, stamp_ns: np.ndarray):
+    """(theta, F_z, std theta, std F_z) per IMU sample of the estimates the bag holds (NaN
+    where none has the sample's stamp), or None without estimate topics."""
+    from ankle_estimator.io.estimate_bag import read_estimates
+    rec = read_estimates(job.path, remap=job.remap)
+    if rec is None:
+        return None
+    row = np.searchsorted(stamp_ns, rec['stamp_ns'])
+    found = (row < len(stamp_ns)) & (stamp_ns[np.minimum(row, len(stamp_ns) - 1)] == rec['stamp_ns'])
+    columns = []
+    for key in ('theta', 'grf_z', 'std_theta', 'std_grf_z'):
+        column = np.full(len(stamp_ns), np.nan)
+        column[row[found]] = rec[key][found]
+        columns.append(column)
+    return tuple(columns)
+
+
+def _score_units(out: BagResult, job: Job, label, case, main_case, units, truth_theta, truth_grf,
+                 est_theta, est_grf, std_theta, std_grf, dropout_all, stamp_ns) -> None:
+    """Score one run's estimates (arrays per IMU sample) on every trial of the bag."""
+    for k, info, inside, warm in units:
+        scored = warm[inside]
+        row = _score(truth_theta[inside], truth_grf[inside], est_theta[inside],
+                     est_grf[inside], std_theta[inside], std_grf[inside], scored,
+                     dropout_all[inside])
+        row.update(bag=Path(job.path).name, trial=k, dataset=info['dataset'],
+                   task=info['task'],
+                   speed_kmh=info['speed_kmh'], subject=info['subject'], estimator=label,
+                   case=case, main=case == main_case, n_imu=int(inside.sum()),
+                   n_estimates=int(np.isfinite(est_theta[inside]).sum()))
+        out.scores.append(row)
+        if info['task'] == 'walk' and case == main_case:
+            _add_phase(out.phase, label, truth_theta[inside], truth_grf[inside],
+                       est_theta[inside], est_grf[inside], scored, dropout_all[inside])
+    if job.trace and case == main_case:
+        out.trace = _add_trace(out.trace, label, units, stamp_ns, truth_theta, truth_grf,
+                               est_theta, est_grf, std_theta, std_grf, dropout_all)
 
 
 def _add_phase(phase: dict, label, truth_theta, truth_grf, est_theta, est_grf, scored, dropout):
@@ -465,7 +509,7 @@ def calibration_bags(directory) -> dict:
 def plan_jobs(bags: list, estimators, cases, calibrations: dict,
               warmup_s: Optional[float] = None, grf_dropout: Optional[tuple] = None,
               model: Optional[str] = None, known_mass: bool = False,
-              sensor_noise: Optional[int] = None) -> list:
+              sensor_noise: Optional[int] = None, remap: Optional[dict] = None) -> list:
     """One job per bag. The first of ``cases`` is the main one; the others run on bags with
     walking only; the calibrated hybrid (main case) where the subject has a calibration walk."""
     jobs, trace_job, best = [], None, math.inf
@@ -473,13 +517,13 @@ def plan_jobs(bags: list, estimators, cases, calibrations: dict,
         infos = trial_infos(_MetadataOnly(path))
         walking = any(i['task'] == 'walk' for i in infos)
         runs = [(name, name, case, None) for name in estimators
-                for case in (cases if walking else cases[:1])]
+                for case in (cases if walking and name != RECORDED else cases[:1])]
         subject = infos[0]['subject']
         if 'hybrid' in estimators and subject in calibrations:
             runs.append((CALIBRATED, 'hybrid', cases[0], str(calibrations[subject])))
         job = Job(str(path), runs, main_case=cases[0], warmup_s=warmup_s,
                   grf_dropout=grf_dropout, model=model, known_mass=known_mass,
-                  sensor_noise=sensor_noise)
+                  sensor_noise=sensor_noise, remap=remap)
         jobs.append(job)
         for i in infos:
             distance = abs(i['speed_kmh'] - 3.0) if i['task'] == 'walk' else math.inf
@@ -611,8 +655,12 @@ def parse_args(argv):
     p.add_argument('--generate-test-set', metavar='DIR',
                    help='first write the default test set of held-out simulated subjects to DIR '
                         '(replacing an earlier test set there) and evaluate it')
-    p.add_argument('--estimators', nargs='+', default=list(ESTIMATORS), choices=ESTIMATORS,
-                   metavar='NAME', help=f'estimators to score (default: all: {" ".join(ESTIMATORS)})')
+    p.add_argument('--estimators', nargs='+', default=list(ESTIMATORS),
+                   choices=ESTIMATORS + (RECORDED,), metavar='NAME',
+                   help=f'estimators to score (default: all: {" ".join(ESTIMATORS)}); '
+                        f'"{RECORDED}": the estimates already in each bag (/ankle/estimate and '
+                        '/grf/estimate, e.g. a live hybrid_node recorded beside the ground truth, '
+                        'matched to the IMU samples by stamp), scored without running anything')
     p.add_argument('--cases', nargs='+', default=['IV', 'I', 'II', 'III'],
                    choices=list(INPUT_CASES) + [AUTO_CASE], metavar='C',
                    help='input cases; the first is the one of the main tables, the others run on '
@@ -645,8 +693,13 @@ def parse_args(argv):
     p.add_argument('--warmup', type=float, metavar='S',
                    help=f'seconds at the start of each bag not scored (default {WARMUP_S:g}, '
                         f'{SHORT_WARMUP_S:g} for bags shorter than {SHORT_BAG_S:g} s)')
+    add_remap_argument(p)
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     args = p.parse_args(argv)
+    try:
+        args.remap = parse_remaps(args.remap)
+    except ValueError as err:
+        p.error(str(err))
     if not args.bags and not args.generate_test_set:
         p.error('give bags or folders, or --generate-test-set DIR')
     if args.jobs < 1:
@@ -686,7 +739,7 @@ def evaluate(args, command: str, spec=None) -> dict:
             raise EvalError(f'--model: {one_line(err)}') from None
         cases = list(dict.fromkeys(model_case if k == AUTO_CASE else k for k in cases))
     jobs = plan_jobs(bags, args.estimators, cases, calibrations, args.warmup, args.grf_dropout,
-                     args.model, args.known_mass, args.sensor_noise)
+                     args.model, args.known_mass, args.sensor_noise, args.remap)
     results = run_jobs(jobs, args.jobs, progress=not args.no_progress)
     for message in dict.fromkeys(w for r in results for w in r.warnings):
         print(f'{PROG}: warning: {one_line(message)}', file=sys.stderr)

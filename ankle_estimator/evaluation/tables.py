@@ -106,9 +106,9 @@ def relative_improvement(base: Cell, better: Cell) -> str:
 
 
 # --- the evaluation's tables --------------------------------------------------------------------
-LABEL_ORDER = ('kf', 'ekf', 'ukf', 'lstm', 'hybrid', 'hybrid+cal')
+LABEL_ORDER = ('kf', 'ekf', 'ukf', 'lstm', 'hybrid', 'hybrid+cal', 'recorded')
 LABELS = {'kf': 'KF', 'ekf': 'EKF', 'ukf': 'UKF', 'lstm': 'LSTM', 'hybrid': 'LSTM+UKF',
-          'hybrid+cal': 'LSTM+UKF calibrated'}
+          'hybrid+cal': 'LSTM+UKF calibrated', 'recorded': 'recorded (the estimates in the bag)'}
 PAPER_TASKS = ('walk', 'sit_to_stand', 'run')     # the columns of the paper's tables
 TASKS = PAPER_TASKS + ('unknown',)
 TASK_LABELS = {'walk': 'Walking', 'sit_to_stand': 'Sitting', 'run': 'Running',

@@ -321,16 +321,18 @@ def _storage_files(path: Path, kind: str) -> list:
         raise BagError(f'{path / "metadata.yaml"}: unreadable metadata ({err})') from None
 
 
-def read_sensor_bag(path, namespace: str = '', truth: bool = True) -> BagData:
+def read_sensor_bag(path, namespace: str = '', truth: bool = True,
+                    remap: Optional[dict] = None) -> BagData:
     """Read the contract topics of a bag (see the module doc) into numpy :class:`Series`.
 
     ``namespace`` selects contract topics under it (``/ns/imu``); ``truth=False`` skips the
-    ground-truth topics. Raises :class:`BagError` when the path is missing, is not a bag, is
+    ground-truth topics; ``remap`` {contract topic: its name in the bag} reads those topics
+    under other names (:mod:`ankle_estimator.io.remap`). Raises :class:`BagError` when the path is missing, is not a bag, is
     empty or corrupt, or holds no contract topic.
     """
     path = Path(path)
     kind = _bag_kind(path)
-    wanted = {topic_name(t, namespace): t
+    wanted = {(remap or {}).get(t) or topic_name(t, namespace): t
               for t in c.SENSOR_TOPICS + (c.TRUTH_TOPICS if truth else ())}
     try:
         raw, ignored, custom = _read_with_rosbags(path, wanted)

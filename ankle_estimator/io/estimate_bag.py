@@ -16,6 +16,7 @@ partial folder, so it leaves no bag that looks complete.
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 from rosbags.interfaces import QosReliability
@@ -168,6 +169,40 @@ def write_estimate_bag(out: Path, series: EstimateSeries, diagnostics: list, typ
             writer.abort()
             shutil.rmtree(writer.partial, ignore_errors=True)
         raise
+
+
+def read_estimates(path, namespace: str = '', remap: Optional[dict] = None) -> Optional[dict]:
+    """The estimates recorded in bag ``path`` (a live node's outputs beside its inputs, or an
+    ``ankle_replay`` output): ``{'stamp_ns', 'theta', 'grf_z', 'std_theta', 'std_grf_z'}``
+    arrays, one row per ``/ankle/estimate`` message with a ``/grf/estimate`` of the same stamp
+    (stds NaN without the ``std`` topics), or None if the bag has no ``/ankle/estimate``.
+    ``remap``: {contract output topic: its name in the bag}."""
+    from rosbags.rosbag2 import Reader
+    from ankle_estimator.io.messages import TYPESTORE
+    names = {(remap or {}).get(t) or topic_name(t, namespace): t for t in (
+        contract.ANKLE_ESTIMATE, contract.GRF_ESTIMATE, contract.ANKLE_ESTIMATE_STD,
+        contract.GRF_ESTIMATE_STD)}
+    got = {t: {} for t in names.values()}
+    with Reader(path) as reader:
+        conns = [x for x in reader.connections if x.topic in names]
+        if not conns:               # (no connections given = every message, for rosbags)
+            return None
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            got[names[conn.topic]][stamp] = msg
+    joint, wrench = got[contract.ANKLE_ESTIMATE], got[contract.GRF_ESTIMATE]
+    stamps = np.array(sorted(s for s in joint if s in wrench), np.int64)
+    if not len(stamps):
+        return None
+    std_j, std_w = got[contract.ANKLE_ESTIMATE_STD], got[contract.GRF_ESTIMATE_STD]
+    nan = float('nan')
+    s = stamps.tolist()
+    return {'stamp_ns': stamps,
+            'theta': np.array([joint[k].position[0] for k in s]),
+            'grf_z': np.array([wrench[k].wrench.force.z for k in s]),
+            'std_theta': np.array([std_j[k].position[0] if k in std_j else nan for k in s]),
+            'std_grf_z': np.array([std_w[k].wrench.force.z if k in std_w else nan for k in s])}
 
 
 def _name(topic: str, namespace: str) -> str:

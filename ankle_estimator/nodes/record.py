@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from ankle_estimator.io.remap import add_remap_argument, parse_remaps
+
 DEPTH = 1000            # subscriber history: 1 s at 1000 Hz before an unserved reader drops
 DISCOVERY_S = 0.2       # how often to look for the types of --topics
 DRAIN_S = 0.2           # spin this long after a stop request for messages already received
@@ -34,7 +36,12 @@ def parse_args(argv):
     parser.add_argument('--namespace', default='', metavar='NS',
                         help='record the contract topics under this namespace (/NS/imu, ...)')
     parser.add_argument('--no-truth', action='store_true', help='leave out the ground-truth topics')
+    add_remap_argument(parser)
     args = parser.parse_args(argv)
+    try:
+        args.remap = parse_remaps(args.remap)
+    except ValueError as err:
+        parser.error(str(err))
     if args.duration is not None and not args.duration > 0:
         parser.error(f'--duration must be > 0, got {args.duration}')
     return args
@@ -55,11 +62,16 @@ def recorder_class():
     class Recorder(Node):
         """Writes every message of its topics to ``writer`` (a :class:`StreamWriter`)."""
 
-        def __init__(self, writer, namespace='', truth=True, extra=(), **kwargs):
+        def __init__(self, writer, namespace='', truth=True, extra=(), remap=None, **kwargs):
             super().__init__('ankle_record', **kwargs)
             self.writer = writer
             contract = c.SENSOR_TOPICS + (c.TRUTH_TOPICS if truth else ())
-            self.types = {topic_name(t, namespace): c.TOPIC_TYPES[t] for t in contract}
+            remap = remap or {}
+            # subscribed topic -> the name it is recorded under (the contract's, for remapped ones)
+            self.bag_names = {remap.get(t, topic_name(t, namespace)): topic_name(t, namespace)
+                              for t in contract}
+            self.types = {topic: c.TOPIC_TYPES[t] for t, topic in
+                          zip(contract, self.bag_names)}
             self.pending = [t for t in extra if t not in self.types]   # types still unknown
             self.failure = None              # an exception raised while writing ends the recording
             self.subs = [self._subscribe(t, m) for t, m in self.types.items()]
@@ -68,13 +80,15 @@ def recorder_class():
                 self._discovery = self.create_timer(DISCOVERY_S, self._discover)
 
         def _subscribe(self, topic: str, msgtype: str):
-            def on_message(data, topic=topic):
+            name = self.bag_names.get(topic, topic)
+
+            def on_message(data, topic=topic, name=name):
                 try:
-                    if topic not in self.writer.connections:
+                    if name not in self.writer.connections:
                         offered = [rosbags_qos(info.qos_profile)
                                    for info in self.get_publishers_info_by_topic(topic)]
-                        self.writer.add_topic(topic, msgtype, offered)
-                    self.writer.write(topic, self._clock.now().nanoseconds, data)
+                        self.writer.add_topic(name, msgtype, offered)
+                    self.writer.write(name, self._clock.now().nanoseconds, data)
                 except Exception as err:   # noqa: BLE001 - executors only log it; main() raises
                     self.failure = self.failure or err
             return self.create_subscription(message_class(msgtype), topic, on_message, qos, raw=True)
@@ -117,7 +131,8 @@ def main(argv=None) -> int:
         print(f'ankle_record: {err}', file=sys.stderr)
         return 2
     try:
-        node = recorder_class()(writer, args.namespace, not args.no_truth, args.topics)
+        node = recorder_class()(writer, args.namespace, not args.no_truth, args.topics,
+                                args.remap)
         executor = make_executor(node)
         node.get_logger().info(f'recording {", ".join(node.types)} to {writer.path}')
         end = None if args.duration is None else time.monotonic() + args.duration

@@ -7,6 +7,7 @@ The replay itself is :func:`ankle_estimator.replay.pipeline.replay_bagdata` (see
 this is the command line and the output bag (:mod:`ankle_estimator.io.estimate_bag`).
 """
 import argparse
+import math
 import signal
 import sys
 import textwrap
@@ -19,10 +20,12 @@ from ankle_estimator.interface import one_line
 from ankle_estimator.io.bags import BagError
 from ankle_estimator.io.estimate_bag import write_estimate_bag
 from ankle_estimator.io.messages import TYPESTORE
+from ankle_estimator.io.remap import add_remap_argument, parse_remaps
 from ankle_estimator.nodes.params import ConfigError, unknown_parameters
 from ankle_estimator.replay.pipeline import (MATCH_MODES, PROG, ReplayError, ReplayResult, build_estimator,
                                              calibration_from_bag, is_bag_path, load_params_file,
-                                             node_config, read_input, replay_bagdata)
+                                             node_config, read_input, replay_bagdata,
+                                             truth_score)
 
 
 class Terminated(BaseException):
@@ -32,12 +35,14 @@ class Terminated(BaseException):
 def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optional[str] = None,
            model: Optional[str] = None, calibration: Optional[str] = None, namespace: str = '',
            body_mass_kg: Optional[float] = None, progress: bool = True,
-           params_file: Optional[str] = None, match: str = 'stamp') -> ReplayResult:
+           params_file: Optional[str] = None, match: str = 'stamp',
+           remap: Optional[dict] = None) -> ReplayResult:
     """Replay bag ``in_path`` through the node's ``estimator`` and write bag ``out_path``.
 
     Settings: hybrid_node's defaults, then the node parameter file ``params_file``, then the
     arguments not None. ``match``: how sensor messages are matched to IMU samples ('stamp' or
-    'log', :mod:`ankle_estimator.replay.pipeline`). ``calibration``: a calibration walk of the user (a bag with ground
+    'log', :mod:`ankle_estimator.replay.pipeline`); ``remap``: {contract topic: its name in the
+    bags} (:mod:`ankle_estimator.io.remap`). ``calibration``: a calibration walk of the user (a bag with ground
     truth; the estimator is calibrated on it first) or a calibration file (passed to the
     estimator as the node's ``calibration`` parameter)."""
     out_path = Path(out_path)
@@ -57,10 +62,11 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     except ConfigError as err:
         raise ReplayError(f'{params_file}: {one_line(err)}' if params_file
                           else one_line(err)) from None
-    bag = read_input(in_path, namespace)
+    bag = read_input(in_path, namespace, remap)
     if bag.imu is None:
-        raise ReplayError(f'{in_path}: no {c.IMU} messages, nothing to step the estimator on')
-    cal = calibration_from_bag(calibration, config, namespace) if walk else None
+        raise ReplayError(f'{in_path}: no {(remap or {}).get(c.IMU, c.IMU)} messages, nothing '
+                          f'to step the estimator on')
+    cal = calibration_from_bag(calibration, config, namespace, remap) if walk else None
     est = build_estimator(config, cal)
     result = replay_bagdata(bag, est, config, progress=progress, match=match)
     if not len(result.series):
@@ -112,8 +118,14 @@ def parse_args(argv):
     p.add_argument('--match', choices=MATCH_MODES, default='stamp',
                    help='stamp: fuse what the live node fuses, by header stamps (default); '
                         "log: apply the node's max_wait_s to the bag's log times")
+    add_remap_argument(p)
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    try:
+        args.remap = parse_remaps(args.remap)
+    except ValueError as err:
+        p.error(str(err))
+    return args
 
 
 def _terminate(signum, frame):
@@ -127,7 +139,7 @@ def main(argv=None) -> int:
         result = replay(args.input, args.output, args.estimator, args.input_case, args.model,
                         args.calibration, args.namespace, args.body_mass,
                         progress=not args.no_progress, params_file=args.params_file,
-                        match=args.match)
+                        match=args.match, remap=args.remap)
     except ReplayError as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return 1
@@ -142,7 +154,25 @@ def main(argv=None) -> int:
     n = result.counters
     print(f'{PROG}: wrote {args.output}: {n["estimates_published"]} estimates, '
           f'{n["samples_skipped"]} IMU samples skipped, {n["filter_resets"]} resets')
+    _print_score(args, result)
     return 0
+
+
+def _print_score(args, result: ReplayResult) -> None:
+    """One line scoring the estimates against the input's ground truth, when it has one."""
+    try:
+        score = truth_score(args.input, result, args.namespace, args.remap)
+    except BagError as err:
+        print(f'{PROG}: warning: not scored: {one_line(err)}', file=sys.stderr)
+        return
+    if score is None:
+        return
+    dropout = ('' if math.isnan(score['grf_nrmse_dropout'])
+               else f' ({score["grf_nrmse_dropout"]:.2f} % inside force dropouts)')
+    print(f'{PROG}: against the ground truth in {args.input} (every estimate, no warm-up left '
+          f'out, unlike ankle_eval): ankle angle '
+          f'{score["ankle_nrmse"]:.2f} % ({score["ankle_nrmse_offset_free"]:.2f} % offset-free), '
+          f'F_z {score["grf_nrmse"]:.2f} %{dropout} normalized RMSE')
 
 
 if __name__ == '__main__':

@@ -451,13 +451,13 @@ def is_bag_path(path) -> bool:
         path.suffix in ('.mcap', '.db3') or (path.is_dir() and any(path.glob('*.mcap')))
 
 
-def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
+def calibration_from_bag(path, config: NodeConfig, namespace: str = '', remap=None):
     """Per-user calibration of ``config``'s estimator from the calibration walk ``path`` (a bag
     with the ground-truth topics): the walk goes through the node's pipeline, the truth serves
     as the reference (:func:`ankle_estimator.core.calibration.calibrate`)."""
     from ankle_estimator.core.calibration import calibrate
     try:
-        bag = read_sensor_bag(path, namespace=namespace, truth=True)
+        bag = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
     except BagError as err:
         raise ReplayError(f'calibration walk: {one_line(err)}') from None
     if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
@@ -473,12 +473,33 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
         raise ReplayError(one_line(err)) from None
 
 
-def read_input(path, namespace: str = '') -> BagData:
-    """The sensor topics of bag ``path`` (no ground truth); warnings go to stderr as one line."""
+def truth_score(path, result: ReplayResult, namespace: str = '', remap=None) -> Optional[dict]:
+    """The replay's estimates against the ground truth of its input bag ``path``, if it has
+    both truth topics (read only now, after the replay): normalized RMSE [% of the truth's
+    range] of theta (and offset-free) and of F_z (and inside force dropouts, IMU samples without
+    a /grf message), over every estimate; None without truth."""
+    from ankle_estimator.core import metrics
+    bag = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
+    if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
+        return None
+    aligned = align_to_imu(bag)
+    rows, s = result.imu_index, result.series
+    theta, fz = aligned.values['theta'][rows], aligned.values['grf_z_true'][rows]
+    dropout = ~aligned.present[c.GRF][rows]
+    return {'ankle_nrmse': metrics.nrmse_pct(theta, s.theta),
+            'ankle_nrmse_offset_free': metrics.offset_free_nrmse_pct(theta, s.theta),
+            'grf_nrmse': metrics.nrmse_pct(fz, s.grf_z),
+            'grf_nrmse_dropout': metrics.nrmse_pct(fz, s.grf_z, dropout) if dropout.any()
+            else float('nan')}
+
+
+def read_input(path, namespace: str = '', remap=None) -> BagData:
+    """The sensor topics of bag ``path`` (no ground truth; ``remap``: {contract topic: name in
+    the bag}); warnings go to stderr as one line."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
         try:
-            bag = read_sensor_bag(path, namespace=namespace, truth=False)
+            bag = read_sensor_bag(path, namespace=namespace, truth=False, remap=remap)
         except BagError as err:
             raise ReplayError(one_line(err)) from None
     for w in caught:
