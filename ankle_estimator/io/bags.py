@@ -350,19 +350,21 @@ def _file_counts(path: Path, kind: str) -> dict:
     return out
 
 
-def read_sensor_bag(path, namespace: str = '', truth: bool = True) -> BagData:
+def read_sensor_bag(path, namespace: str = '', truth: bool = True,
+                    remap: Optional[dict] = None) -> BagData:
     """Read the contract topics of a bag (see the module doc) into numpy :class:`Series`.
 
     ``namespace`` selects contract topics under it (``/ns/imu``); ``truth=False`` skips the
-    ground-truth topics. Raises :class:`BagError` when the path is missing, is not a bag, is
-    empty or corrupt, or holds no contract topic. What is read only in part (a truncated or
-    corrupt file of the bag, a file its metadata names that is missing, a message that does not
-    decode, a connection of another type on a contract topic) gives a :class:`BagWarning`
-    saying what was lost; the rest is read.
+    ground-truth topics; ``remap`` {contract topic: its name in the bag} reads those topics
+    under other names (:mod:`ankle_estimator.io.remap`). Raises :class:`BagError` when the path
+    is missing, is not a bag, is empty or corrupt, or holds no contract topic. What is read only
+    in part (a truncated or corrupt file of the bag, a file its metadata names that is missing,
+    a message that does not decode, a connection of another type on a contract topic) gives a
+    :class:`BagWarning` saying what was lost; the rest is read.
     """
     path = Path(path)
     kind = _bag_kind(path)
-    wanted = {topic_name(t, namespace): t
+    wanted = {(remap or {}).get(t) or topic_name(t, namespace): t
               for t in c.SENSOR_TOPICS + (c.TRUTH_TOPICS if truth else ())}
     files = _storage_files(path, kind)
     present = [f for f in files if f.is_file()]
