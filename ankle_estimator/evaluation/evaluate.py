@@ -419,7 +419,8 @@ def calibration_for(info: dict, path, calibrations: list) -> Optional[Path]:
         walk, p = same[0]
         raise EvalError(f'calibration walk {p} is {describe_person(walk)} but {path} is '
                         f'{describe_person(info)}: not the same person, refusing to calibrate '
-                        'with it (give the walks of these subjects as --calibration-dir)')
+                        'with it (give the walks of these subjects as --calibration-dir, or '
+                        'name the subject in a sidecar BAG.json)')
     return None
 
 
