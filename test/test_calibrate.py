@@ -105,3 +105,12 @@ def test_node_logs_the_calibration_it_loaded(calibrated):
     summary = Calibration.load(out).summary()
     assert any(f'calibration {out}: {summary}' in line for line in lines), ''.join(lines) + rest
     assert node.returncode == 0
+
+
+def test_replay_with_a_walk_prints_the_calibration_it_fitted(walk, calibrated, tmp_path):
+    _, out = calibrated
+    run = subprocess.run([str(BIN / 'ankle_replay'), str(walk[0]), str(tmp_path / 'est'),
+                          '--calibration', str(walk[0]), '--no-progress'],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert f'calibration from {walk[0]}: {Calibration.load(out).summary()}' in run.stderr

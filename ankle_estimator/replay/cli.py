@@ -59,6 +59,8 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     if bag.imu is None:
         raise ReplayError(f'{in_path}: no {c.IMU} messages, nothing to step the estimator on')
     cal = calibration_from_bag(calibration, config, namespace) if walk else None
+    if cal is not None:     # what was fitted (ankle_calibrate writes it as a file)
+        print(f'{PROG}: calibration from {calibration}: {cal.summary()}', file=sys.stderr)
     est = build_estimator(config, cal)
     result = replay_bagdata(bag, est, config, progress=progress)
     if not len(result.series):
