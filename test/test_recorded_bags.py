@@ -60,7 +60,7 @@ def test_a_bag_without_any_identity_scores_as_unknown(tmp_path):
                           str(tmp_path / 'out'), '--jobs', '1', '--no-progress'])
     ev.evaluate(args, 'test')
     text = (tmp_path / 'out' / 'results.md').read_text()
-    assert 'Unknown task' in text and 'unknown bags' in text
+    assert 'Unknown task' in text and '# Results: the estimators on 1 unknown bag\n' in text
 
 
 def test_sidecar_gives_dataset_and_subject_and_the_per_dataset_table(bags, tmp_path):
