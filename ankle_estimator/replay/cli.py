@@ -67,6 +67,8 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
         raise ReplayError(f'{in_path}: no {(remap or {}).get(c.IMU, c.IMU)} messages, nothing '
                           f'to step the estimator on')
     cal = calibration_from_bag(calibration, config, namespace, remap) if walk else None
+    if cal is not None:     # what was fitted (ankle_calibrate writes it as a file)
+        print(f'{PROG}: calibration from {calibration}: {cal.summary()}', file=sys.stderr)
     est = build_estimator(config, cal)
     result = replay_bagdata(bag, est, config, progress=progress, match=match)
     result.counters['undecodable_messages'] = sum(bag.undecodable.values())
