@@ -157,7 +157,7 @@ def test_bad_grf_values_are_rejected_with_a_reason(values, reason):
 
 @pytest.mark.parametrize('stamp, reason', [
     (0.0, 'invalid stamp'), (-1.0, 'invalid stamp'), (math.nan, 'invalid stamp'),
-    (math.inf, 'invalid stamp'), (T0 + 100.0, 'in the future'),
+    (math.inf, 'invalid stamp'),
 ])
 def test_bad_stamps_are_rejected(stamp, reason):
     a = MeasurementAssembler()
@@ -165,6 +165,23 @@ def test_bad_stamps_are_rejected(stamp, reason):
     assert reason in a.last_reason['grf']
     assert a.on_imu(stamp, 0.1, 9.8, 'imu', now=T0) is None
     assert reason in a.last_reason['imu'] and a.rejected['imu'] == 1
+
+
+@pytest.mark.parametrize('device_clock', [0.0, 3.0, -T0 + 5.0])
+def test_a_stamp_far_ahead_of_the_device_clock_is_rejected(device_clock):
+    """Stamps on the receiver's clock, 3 s ahead of it, or counting from a boot 5 s ago: after
+    a few samples the offset is known, and a stamp 100 s ahead of it is in the future."""
+    a = MeasurementAssembler()
+    for k in range(5):
+        now = T0 + k * DT
+        assert a.feed('grf', now + device_clock, GRF, 'ankle', now=now + 0.0001)
+        assert a.on_imu(now + device_clock, 0.1, 9.8, 'imu', now=now + 0.0002) is not None
+    now = T0 + 5 * DT
+    assert a.feed('grf', now + device_clock + 100.0, GRF, 'ankle', now=now) is False
+    assert a.on_imu(now + device_clock + 100.0, 0.1, 9.8, 'imu', now=now) is None
+    for sensor in ('grf', 'imu'):
+        assert 'in the future' in a.last_reason[sensor] and a.rejected[sensor] == 1
+        assert float(a.report()[sensor]['clock_offset_s']) == pytest.approx(device_clock, abs=3e-4)
 
 
 def test_duplicate_and_out_of_order_stamps_are_rejected():

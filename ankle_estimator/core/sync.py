@@ -28,8 +28,10 @@ values that arrive just after the IMU message.
 Validation. Every message is checked; a bad one is rejected, counted per sensor, and its reason
 kept as one line (``rejected[sensor]``, ``last_reason[sensor]``):
 
-* a stamp that is not finite, zero or negative, more than ``max_future_s`` ahead of ``now``,
-  equal to the previous one (duplicate) or slightly older than it (out of order);
+* a stamp that is not finite, zero or negative, more than ``max_future_s`` ahead of ``now``
+  on the device's clock (``now`` plus the sensor's estimated clock offset,
+  :mod:`ankle_estimator.core.clock`: a wild stamp, not a device clock seconds away from the
+  receiver's), equal to the previous one (duplicate) or slightly older than it (out of order);
 * a stamp that jumps backward by more than ``time_jump_s`` (a looped bag, a restarted clock)
   starts a new timeline: for the IMU, all queued values are dropped and :attr:`jumped` is set so
   that the caller resets its estimator; an IMU gap longer than ``max_gap_s`` does the same;
@@ -49,6 +51,7 @@ from typing import Dict, FrozenSet, Optional, Tuple
 import numpy as np
 
 from ankle_estimator.contract import CASE_SENSORS, EMG_MUSCLES, GRF_FRAME, IMU_FRAME, INPUT_CASES, KNEE_JOINT
+from ankle_estimator.core.clock import ClockOffset
 from ankle_estimator.interface import Measurement
 
 SENSORS = ('grf', 'knee', 'emg')
@@ -76,7 +79,7 @@ class SyncConfig:
     emg_tolerance_s: float = 0.0005    # the same for EMG's arrival-derived stamp
     hold: FrozenSet[str] = frozenset()  # sensors whose last value is reused until its timeout
     enabled: Tuple[str, ...] = SENSORS  # sensors fused at all (see CASE_SENSORS)
-    max_future_s: float = 0.5          # stamps further ahead of `now` are rejected (<= 0: no check)
+    max_future_s: float = 0.5          # stamps further ahead of `now` + clock offset are rejected (<= 0: no check)
     time_jump_s: float = 0.1           # a backward step larger than this starts a new timeline
     max_gap_s: float = 1.0             # an IMU gap larger than this starts a new timeline
     frames: Dict[str, str] = field(default_factory=lambda: {'imu': IMU_FRAME, 'grf': GRF_FRAME})
@@ -103,6 +106,7 @@ class _Channel:
         self.newest: Optional[float] = None     # newest accepted stamp [s]
         self.period: Optional[float] = None     # smoothed interval between stamps [s]
         self.held: Optional[Tuple[float, object]] = None
+        self.clock = ClockOffset()              # its stamps' offset from the receiving clock
         self.timed_out = True
         self.received = self.accepted = self.used = self.dropouts = 0
 
@@ -168,6 +172,7 @@ class MeasurementAssembler:
         self._imu_stamp: Optional[float] = None
         self._imu_period: Optional[float] = None   # smoothed IMU sample interval [s]
         self._imu_arrival: Optional[float] = None  # `now` given with the latest IMU sample [s]
+        self.imu_clock = ClockOffset()             # the IMU stamps' offset from `now`
         self.imu_received = self.imu_accepted = 0
         self.rejected: Dict[str, int] = {name: 0 for name in ('imu',) + SENSORS}
         self.last_reason: Dict[str, str] = {name: '' for name in ('imu',) + SENSORS}
@@ -203,7 +208,7 @@ class MeasurementAssembler:
                 stamp = math.nextafter(channel.newest, math.inf)
             reason = None
         else:
-            reason = self._check_stamp(stamp, channel.newest, now)
+            reason = self._check_stamp(stamp, channel.newest, now, channel.clock)
         jump = reason == 'jump'
         if jump:
             reason = None
@@ -230,7 +235,7 @@ class MeasurementAssembler:
         Afterwards :attr:`jumped` says whether this sample started a new timeline."""
         self.imu_received += 1
         self.jumped = False
-        reason = self._check_stamp(stamp, self._imu_stamp, now)
+        reason = self._check_stamp(stamp, self._imu_stamp, now, self.imu_clock)
         previous = self._imu_stamp
         jump = reason == 'jump' or (reason is None and previous is not None
                                     and stamp - previous > self.config.max_gap_s)
@@ -275,7 +280,7 @@ class MeasurementAssembler:
         out = {'imu': {'state': 'ok' if self.imu_accepted else 'never received',
                        'received': self.imu_received, 'accepted': self.imu_accepted,
                        'rejected': self.rejected['imu'],
-                       'last_reason': self.last_reason['imu']}}
+                       'last_reason': self.last_reason['imu'], **_offset(self.imu_clock)}}
         for name in SENSORS:
             ch = self._channels.get(name)
             if ch is None:
@@ -285,17 +290,24 @@ class MeasurementAssembler:
                      else 'timed out' if ch.timed_out else 'ok')
             out[name] = {'state': state, 'received': ch.received, 'accepted': ch.accepted,
                          'rejected': self.rejected[name], 'used': ch.used,
-                         'dropouts': ch.dropouts, 'last_reason': self.last_reason[name]}
+                         'dropouts': ch.dropouts, 'last_reason': self.last_reason[name],
+                         **_offset(ch.clock)}
         return out
 
     # ------------------------------------------------------------------ internals
-    def _check_stamp(self, stamp: float, previous: Optional[float], now: Optional[float]):
-        """None if ``stamp`` is acceptable, 'jump' for a new timeline, else the reason."""
+    def _check_stamp(self, stamp: float, previous: Optional[float], now: Optional[float],
+                     clock: ClockOffset):
+        """None if ``stamp`` is acceptable, 'jump' for a new timeline, else the reason; a valid
+        stamp received at ``now`` updates the stream's ``clock`` offset."""
         if not math.isfinite(stamp) or stamp <= 0.0:
             return f'invalid stamp {stamp!r} (zero, negative or not finite)'
         c = self.config
-        if now is not None and c.max_future_s > 0.0 and stamp > now + c.max_future_s:
-            return f'stamp {stamp - now:+.3f} s in the future'
+        if now is not None and math.isfinite(now):
+            clock.update(stamp, now)
+            ahead = clock.ahead(stamp, now)
+            if c.max_future_s > 0.0 and ahead > c.max_future_s:
+                return (f'stamp {ahead:+.3f} s in the future (beyond the clock offset '
+                        f'{clock.offset:+.3f} s)')
         if previous is None:
             return None
         if stamp == previous:
@@ -372,6 +384,17 @@ def sensor_statuses(name: str, report: dict, rates: dict, imu_timed_out: bool = 
     return out
 
 
+def clock_offset(assembler: MeasurementAssembler) -> dict:
+    """``{'clock_offset_s': ...}`` of the IMU stamps (the timeline), {} before any."""
+    return _offset(assembler.imu_clock)
+
+
+def _offset(clock: ClockOffset) -> dict:
+    """``{'clock_offset_s': stamp - receive time [s]}`` once the stream has an estimate, as text
+    to the microsecond (an offset from a boot-time clock is 1.7e9 s, too long for 6 digits)."""
+    return {} if clock.offset is None else {'clock_offset_s': f'{clock.offset:+.6f}'}
+
+
 def _smooth(average: Optional[float], value: float, weight: float) -> float:
     """Exponential moving average; the first value starts it."""
     return value if average is None else average + weight * (value - average)
@@ -427,7 +450,7 @@ _VALIDATORS = {'grf': _grf_value, 'knee': _knee_value, 'emg': _emg_value}
 
 
 def config_for_case(input_case: str, **overrides) -> SyncConfig:
-    """SyncConfig fusing the sensors of ``input_case`` (I-IV), with other fields overridden."""
+    """SyncConfig fusing the sensors of ``input_case`` (contract.INPUT_CASES), with other fields overridden."""
     if input_case not in CASE_SENSORS:
         raise ValueError(f'input_case {input_case!r}; allowed: {", ".join(INPUT_CASES)}')
     return SyncConfig(enabled=CASE_SENSORS[input_case], **overrides)

@@ -42,7 +42,7 @@ from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnosti
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
 from ankle_estimator.core.sync import MeasurementAssembler, report_problems, report_rates, sensor_statuses
-from ankle_estimator.nodes.timing import DurationStats
+from ankle_estimator.nodes.timing import DurationStats, stamp_latency_ns
 
 NODE_NAME = 'hybrid_node'
 USAGE = """\
@@ -236,7 +236,8 @@ class HybridNode(Node):
         self._step_cpu_stats.record_ns(c2 - c1)
         self._proc_stats.record_ns(t3 - t0)
         if not self._sim_time:
-            self._lat_stats.record_ns(max(time.time_ns() - (sec * 1_000_000_000 + nanosec), 0))
+            self._lat_stats.record_ns(stamp_latency_ns(time.time_ns(), sec * 1_000_000_000 + nanosec,
+                                                       self._assembler.imu_clock.offset))
 
     def warn_unmatched_params_files(self, params_files: Dict[str, dict]) -> None:
         """Warn about a ``--params-file`` ({path: its content}) with no section for this node

@@ -50,3 +50,16 @@ def _percentile(counts: np.ndarray, q: float) -> float:
     if n == 0:
         return float('nan')
     return float(np.searchsorted(np.cumsum(counts), q * n))
+
+
+#: Stamps further than this from the node's clock [s] come from another clock (no time sync).
+OTHER_CLOCK_S = 0.5
+
+
+def stamp_latency_ns(now_ns: int, stamp_ns: int, clock_offset_s) -> int:
+    """Stamp-to-``now`` latency [ns], at least 0. Stamps on another clock (the estimated
+    ``clock_offset_s`` = stamp - receive time beyond :data:`OTHER_CLOCK_S`) are first moved onto
+    the node's clock by that offset, which leaves out the typical transport delay it contains."""
+    if clock_offset_s is not None and abs(clock_offset_s) > OTHER_CLOCK_S:
+        stamp_ns -= int(round(clock_offset_s * 1e9))
+    return max(now_ns - stamp_ns, 0)

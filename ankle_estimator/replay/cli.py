@@ -97,6 +97,12 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def summary_details(counters: dict) -> str:
+    """The summary's extras: the IMU stamps' clock offset from the log time."""
+    offset = counters.get('clock_offset_s')
+    return '' if offset is None else f', IMU stamps {float(offset):+.3f} s from the log time'
+
+
 def _terminate(signum, frame):
     raise Terminated()
 
@@ -121,7 +127,8 @@ def main(argv=None) -> int:
         signal.signal(signal.SIGTERM, previous)
     n = result.counters
     print(f'{PROG}: wrote {args.output}: {n["estimates_published"]} estimates, '
-          f'{n["samples_skipped"]} IMU samples skipped, {n["filter_resets"]} resets')
+          f'{n["samples_skipped"]} IMU samples skipped, {n["filter_resets"]} resets'
+          + summary_details(n))
     return 0
 
 

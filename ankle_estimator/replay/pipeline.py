@@ -28,8 +28,8 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core.factory import make_estimator
-from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, report_problems, report_rates,
-                                       sensor_statuses)
+from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset, report_problems,
+                                       report_rates, sensor_statuses)
 from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
                                        one_line)
 from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor_bag
@@ -205,7 +205,8 @@ class NodePipeline:
                 'nonfinite_estimates': self.nonfinite, 'time_jumps': self.time_jumps,
                 'filter_resets': (self.time_jumps + self.nonfinite + self.errors + self._estimator_resets
                                   + int(health_values(self.estimator).get('resets', 0))),
-                'callback_errors': self.errors, 'last_error': self.last_error}
+                'callback_errors': self.errors, 'last_error': self.last_error,
+                **clock_offset(self.assembler)}
 
     def statuses(self, log_ns: int) -> list:
         """``(name, level, message, values)`` per status: the sensor statuses as hybrid_node
