@@ -31,6 +31,7 @@ setup(
             'ankle_sim_bag = ankle_sim.sim_bag:main',
             'ankle_record = ankle_estimator.nodes.record:main',
             'hybrid_node = ankle_estimator.nodes.hybrid_node:main',
+            'imu_adapter_node = ankle_estimator.nodes.imu_adapter_node:main',
             'ankle_train = ankle_estimator.training.train:main',
             'ankle_replay = ankle_estimator.replay.cli:main',
             'ankle_eval = ankle_estimator.evaluation.evaluate:main',

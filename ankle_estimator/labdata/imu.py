@@ -15,6 +15,7 @@
 import numpy as np
 
 from ankle_estimator import contract as c
+from ankle_estimator.core.imu_adapter import ImuAdapter, ImuSample, mounting_from_axes
 from ankle_estimator.labdata.signals import derivative, lowpass, resample, trim
 
 PELVIS_CUTOFF_HZ = 6.0
@@ -40,6 +41,29 @@ def gyro_ankle_rate(foot, shank, t: np.ndarray) -> np.ndarray:
     foot_rate = resample(foot.t, _earth(foot, 'gyro'), t)
     shank_rate = resample(shank.t, _earth(shank, 'gyro'), t)
     return (foot_rate - shank_rate) @ mediolateral_axis(shank_rate)
+
+
+def adapter_signals(foot, shank, t: np.ndarray, standing_s: float, orientation: bool = True):
+    """``(ankle rate [rad/s], shank vertical specific force [m/s^2])`` on the grid as a device's
+    IMU adapter (:class:`~ankle_estimator.core.imu_adapter.ImuAdapter`) computes them sample by
+    sample from the foot's and shank's body-frame signals (the shank's orientation only for the
+    vertical, or none: its gravity estimate). The mountings are measured as an installer would,
+    once, over the first ``standing_s`` of quiet standing: up = each sensor's vertical by its
+    orientation, left = the leg's mediolateral axis (:func:`mediolateral_axis`, reversed)."""
+    left = -mediolateral_axis(_earth(shank, 'gyro'))
+    mounts = []
+    for s in (foot, shank):
+        still = s.t < standing_s
+        mounts.append(mounting_from_axes(s.rotation[still, 2, :].mean(axis=0),
+                                         (s.rotation[still].transpose(0, 2, 1) @ left).mean(axis=0)))
+    adapter = ImuAdapter(*mounts)
+    foot_gyro = resample(foot.t, foot.gyro, shank.t)
+    rate, vertical = np.empty(len(shank.t)), np.empty(len(shank.t))
+    for i, stamp in enumerate(shank.t):
+        sample = ImuSample(stamp, shank.gyro[i], shank.acc[i],
+                           shank.rotation[i] if orientation else None)
+        rate[i], vertical[i] = adapter.from_imus(ImuSample(stamp, foot_gyro[i], foot.acc[i]), sample)
+    return resample(shank.t, rate, t), resample(shank.t, vertical, t)
 
 
 def imu_vertical_force(pelvis, t: np.ndarray) -> np.ndarray:
