@@ -37,7 +37,7 @@ from ankle_estimator.interface import estimate_is_finite, health_values, one_lin
 from ankle_estimator.ros.markers import LegGeometry
 from ankle_estimator.nodes.params import (DEFAULTS, load_node_config, parameter_table,
                                          unknown_parameters)
-from ankle_estimator.ros.runtime import init_ros, make_executor
+from ankle_estimator.ros.runtime import init_ros, make_executor, spin_until_stopped
 from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
@@ -370,12 +370,7 @@ def main(argv=None) -> int:
                 return 2
             raise
         node.warn_unmatched_params_files(params_files)
-        executor = make_executor(node, kind=node.config.executor)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
-        executor.shutdown()
-        node.destroy_node()
-        return 0
+        return spin_until_stopped(make_executor(node, kind=node.config.executor), node, stop)
     finally:
         rclpy.try_shutdown()
 

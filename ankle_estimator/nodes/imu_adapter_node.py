@@ -21,7 +21,7 @@ from sensor_msgs.msg import Imu, JointState
 from ankle_estimator.core.imu_adapter import ImuAdapter, ImuSample, rotation_from_quaternion, rotation_from_rpy
 from ankle_estimator.interface import one_line
 from ankle_estimator.nodes.hybrid_node import SENSOR_QOS
-from ankle_estimator.ros.runtime import init_ros, make_executor
+from ankle_estimator.ros.runtime import init_ros, make_executor, spin_until_stopped
 
 NODE_NAME = 'imu_adapter_node'
 QUEUE = 64         # messages of each side kept while waiting for their partner
@@ -154,12 +154,7 @@ def main(argv=None) -> int:
         except Exception as exc:   # noqa: BLE001 -- bad parameters: one line
             print(f'{NODE_NAME}: {one_line(exc)}', file=sys.stderr)
             return 2
-        executor = make_executor(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
-        executor.shutdown()
-        node.destroy_node()
-        return 0
+        return spin_until_stopped(make_executor(node), node, stop)
     finally:
         rclpy.try_shutdown()
 

@@ -36,6 +36,16 @@ def init_ros(prog: str, ros_args: List[str], large_dds_buffers: bool = False) ->
     return stop
 
 
+def spin_until_stopped(executor, node, stop: list) -> int:
+    """Spin ``executor`` until ``stop`` (from :func:`init_ros`) is set, then shut it down and
+    destroy ``node``; returns 0, the exit code of a clean stop."""
+    while not stop:
+        executor.spin_once(timeout_sec=0.1)
+    executor.shutdown()
+    node.destroy_node()
+    return 0
+
+
 def message_class(msgtype: str):
     """The rclpy message class of ``'pkg/msg/Name'`` (e.g. ``sensor_msgs/msg/Imu``)."""
     package, kind, name = msgtype.split('/')
