@@ -33,6 +33,7 @@ setup(
             'ankle_sim_bag = ankle_sim.sim_bag:main',
             'ankle_record = ankle_estimator.entry:ankle_record',
             'hybrid_node = ankle_estimator.entry:hybrid_node',
+            'imu_adapter_node = ankle_estimator.entry:imu_adapter_node',
             'ankle_train = ankle_estimator.training.train:main',
             'ankle_replay = ankle_estimator.entry:ankle_replay',
             'ankle_eval = ankle_estimator.entry:ankle_eval',

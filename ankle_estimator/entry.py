@@ -28,6 +28,12 @@ def sim_node() -> int:
         return main()
 
 
+def imu_adapter_node() -> int:
+    with _quiet_interrupt('imu_adapter_node', 0):
+        from ankle_estimator.nodes.imu_adapter_node import main
+        return main()
+
+
 def ankle_record() -> int:
     with _quiet_interrupt('ankle_record', 130):
         from ankle_estimator.nodes.record import main

@@ -40,13 +40,13 @@ from ankle_estimator.interface import estimate_is_finite, health_values, one_lin
 from ankle_estimator.ros.markers import LegGeometry
 from ankle_estimator.nodes.params import (DEFAULTS, RUNTIME_PARAMETERS, ConfigError,
                                          load_node_config, parameter_table, unknown_parameters)
-from ankle_estimator.ros.runtime import init_ros, make_executor
+from ankle_estimator.ros.runtime import init_ros, make_executor, spin_until_stopped
 from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnostic_array,
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
 from ankle_estimator.core.sync import (MeasurementAssembler, output_problems, report_problems,
                                        report_rates, sensor_statuses)
-from ankle_estimator.nodes.timing import DurationStats, PeriodicThread
+from ankle_estimator.nodes.timing import DurationStats, PeriodicThread, stamp_latency_ns
 
 NODE_NAME = 'hybrid_node'
 USAGE = """\
@@ -295,7 +295,8 @@ class HybridNode(Node):
         self._step_cpu_stats.record_ns(c2 - c1)
         self._proc_stats.record_ns(t3 - t0)
         if not self._sim_time:
-            self._lat_stats.record_ns(max(time.time_ns() - (sec * 1_000_000_000 + nanosec), 0))
+            self._lat_stats.record_ns(stamp_latency_ns(time.time_ns(), sec * 1_000_000_000 + nanosec,
+                                                       self._assembler.imu_clock.offset))
 
     def destroy_node(self):
         for thread in getattr(self, '_periodic', ()):
@@ -518,13 +519,9 @@ def main(argv=None) -> int:
                 return 2
             raise
         node.warn_unmatched_params_files(params_files)
-        executor = make_executor(node, kind=node.config.executor)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
-        node.get_logger().info(f'stopping: {node.summary()}')
-        executor.shutdown()
-        node.destroy_node()
-        return 0
+        return spin_until_stopped(make_executor(node, kind=node.config.executor), node, stop,
+                                  farewell=lambda: node.get_logger().info(
+                                      f'stopping: {node.summary()}'))
     finally:
         rclpy.try_shutdown()
 

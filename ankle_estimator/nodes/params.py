@@ -62,7 +62,8 @@ PARAMETERS = (
           'by its arrival relative to the latest IMU sample [s]', minimum=0.0, maximum=1.0),
     Param('max_wait_s', 0.001, 'longest wait for sensors due at an IMU stamp before estimating '
           'without them [s]; 0 = never wait', minimum=0.0, maximum=1.0),
-    Param('max_future_s', 0.5, 'stamps further ahead of the node clock are rejected [s]; '
+    Param('max_future_s', 0.5, 'stamps further ahead of the node clock plus the estimated clock '
+          'offset of their sensor are rejected [s]; '
           '0 = no check', minimum=0.0, maximum=86400.0),
     Param('time_jump_s', 0.1, 'a backward stamp step larger than this resets the estimator [s]',
           minimum=0.0, maximum=86400.0),

@@ -86,3 +86,16 @@ class PeriodicThread:
             now = time.monotonic()
             if due <= now:
                 due = now + self.period_s - (now - due) % self.period_s
+
+
+#: Stamps further than this from the node's clock [s] come from another clock (no time sync).
+OTHER_CLOCK_S = 0.5
+
+
+def stamp_latency_ns(now_ns: int, stamp_ns: int, clock_offset_s) -> int:
+    """Stamp-to-``now`` latency [ns], at least 0. Stamps on another clock (the estimated
+    ``clock_offset_s`` = stamp - receive time beyond :data:`OTHER_CLOCK_S`) are first moved onto
+    the node's clock by that offset, which leaves out the typical transport delay it contains."""
+    if clock_offset_s is not None and abs(clock_offset_s) > OTHER_CLOCK_S:
+        stamp_ns -= int(round(clock_offset_s * 1e9))
+    return max(now_ns - stamp_ns, 0)

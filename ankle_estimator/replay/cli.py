@@ -133,6 +133,12 @@ def parse_args(argv):
     return args
 
 
+def summary_details(counters: dict) -> str:
+    """The summary's extras: the IMU stamps' clock offset from the log time."""
+    offset = counters.get('clock_offset_s')
+    return '' if offset is None else f', IMU stamps {float(offset):+.3f} s from the log time'
+
+
 def _terminate(signum, frame):
     raise Terminated()
 
@@ -163,7 +169,7 @@ def main(argv=None) -> int:
     others = f', {rejected} other sensor messages rejected' if rejected else ''
     print(f'{PROG}: wrote {args.output}: {n["estimates_published"]} estimates, '
           f'{n["samples_skipped"]} IMU samples skipped{others}{undecodable}, '
-          f'{n["filter_resets"]} resets')
+          f'{n["filter_resets"]} resets' + summary_details(n))
     _print_score(args, result)
     return 0
 

@@ -43,7 +43,8 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core.factory import make_estimator
-from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, output_problems,
+from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset,
+                                       output_problems,
                                        report_problems, report_rates, sensor_statuses)
 from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
                                        one_line)
@@ -335,7 +336,8 @@ class NodePipeline:
                 'nonfinite_estimates': self.nonfinite, 'time_jumps': self.time_jumps,
                 'filter_resets': (self.time_jumps + self.nonfinite + self.errors + self._estimator_resets
                                   + int(health_values(self.estimator).get('resets', 0))),
-                'callback_errors': self.errors, 'last_error': self.last_error}
+                'callback_errors': self.errors, 'last_error': self.last_error,
+                **clock_offset(self.assembler)}
 
     def statuses(self, log_ns: int) -> list:
         """``(name, level, message, values)`` per status: the sensor statuses as hybrid_node
