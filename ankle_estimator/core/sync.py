@@ -273,9 +273,9 @@ class MeasurementAssembler:
         return channel is not None and channel.timed_out
 
     def report(self) -> Dict[str, Dict[str, object]]:
-        """Per sensor: state ('ok' | 'timed out' | 'never received' | 'disabled' | 'all rejected:
-        <reason>' | NOT_FUSED, the latter for the other sensors while no IMU sample was
-        accepted) and counters."""
+        """Per sensor: state ('ok' | 'timed out' | 'never received' | 'disabled' | 'all N
+        rejected: <reason>' when none was accepted | NOT_FUSED, for the other sensors while no
+        IMU sample was accepted) and counters."""
         imu_state = ('ok' if self.imu_accepted else _rejected_state(self.imu_received,
                                                                     self.last_reason['imu']))
         out = {'imu': {'state': imu_state,

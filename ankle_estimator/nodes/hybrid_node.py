@@ -346,7 +346,6 @@ class HybridNode(Node):
         return [(f'{name}: estimator', level, '; '.join(problems) or 'ok', values)] + sensor_statuses(
             name, report, rates, imu_timed_out=imu_silent and self._last_imu_arrival is not None)
 
-
     def _log_rejections(self, report: dict) -> None:
         """Log a sensor all of whose messages of the last period were rejected (e.g. a frame_id
         other than the required one), once until they are accepted again."""

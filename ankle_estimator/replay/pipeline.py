@@ -68,7 +68,8 @@ class ReplayResult:
         n = self.counters
         problems, _ = output_problems(self.report, 0, n['nonfinite_estimates'],
                                       n['callback_errors'], {}, n['last_error'])
-        return problems[0] if problems else f'no estimate ({n["samples_skipped"]} IMU samples skipped)'
+        return problems[0] if problems else \
+            f'no estimate ({n["samples_skipped"]} IMU samples skipped)'
 
 
 def node_config(estimator: Optional[str] = None, input_case: Optional[str] = None,
