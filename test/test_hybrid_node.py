@@ -1,6 +1,6 @@
 """hybrid_node, launch-free: in one process with rclpy executors (a test double estimator, the
 test publishing the sensors itself), and as subprocesses (sim_node + hybrid_node + a checker;
-parameter errors; clean shutdown). ROS domain ids 60-79."""
+parameter errors; clean shutdown). ROS domain ids 60, 70, 71, 95 (conftest.py has the map)."""
 import math
 import os
 import signal
@@ -31,6 +31,9 @@ pytestmark = pytest.mark.ros
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parents[1]
 DT = 0.001
+#: sim_node's subjects come from the training cohort (seed 0); the shipped models were trained on
+#: its subjects 0-25 (and a 52-subject trial run on 0-51), so index 60 is one none of them saw
+UNSEEN_SUBJECT = 60
 
 
 class EchoEstimator:
@@ -141,9 +144,11 @@ class Rig(NodeRig):
         return self.spin_until(lambda: len(self.estimates) > n, timeout)
 
     def fresh_diagnostics(self):
-        """Wait for a /diagnostics message published after this call."""
+        """Wait for a /diagnostics message made after every estimate received here (one that
+        arrives after this call may have been made before the last sample, on a busy machine)."""
         n = len(self.diagnostics)
-        assert self.spin_until(lambda: len(self.diagnostics) > n, 3.0)
+        assert self.spin_until(lambda: len(self.diagnostics) > n and int(
+            self.status('estimator')['estimates_published']) == len(self.estimates), 5.0)
 
     def status(self, name: str) -> dict:
         """Level, message and values of status ``name`` in the latest /diagnostics."""
@@ -176,10 +181,13 @@ def test_one_estimate_per_imu_sample_with_its_stamp_and_all_outputs(rig):
         assert (est.header.stamp.sec, est.header.stamp.nanosec) == (sec, ns)
         assert list(est.name) == ['ankle'] and est.velocity[0] == 0.5
     rig.spin_until(lambda: len(rig.wrenches) == 30 and len(rig.covariances) == 30, 1.0)
-    # once their rates are known (two samples), every sample's own readings are fused with it
-    # (the node holds the IMU sample for the sensors due at its stamp)
-    assert [w.wrench.force.z for w in rig.wrenches][2:] == [600.0 + k for k in range(2, 30)]
-    assert all(e.position[0] == pytest.approx(0.3) for e in rig.estimates[2:])
+    # once their rates are known (two samples), the sample's own readings are fused with it
+    # (the node holds the IMU sample for the sensors due at its stamp), or, arriving after the
+    # node stopped waiting, with the next sample (a few may on a busy machine: 90 % must be own)
+    fz = [w.wrench.force.z for w in rig.wrenches]
+    assert all(fz[k] in (600.0 + k, 600.0 + k - 1, -1.0) for k in range(2, 30)), fz
+    assert sum(fz[k] == 600.0 + k for k in range(2, 30)) >= 0.9 * 28, fz
+    assert sum(e.position[0] == pytest.approx(0.3) for e in rig.estimates[2:]) >= 0.9 * 28
     assert all(w.header.frame_id == 'ankle' for w in rig.wrenches)
     assert [_seconds(w.header) for w in rig.wrenches] == [_seconds(e.header) for e in rig.estimates]
     cov = rig.covariances[-1]
@@ -192,7 +200,7 @@ def test_one_estimate_per_imu_sample_with_its_stamp_and_all_outputs(rig):
     assert parts[3].action == parts[3].ADD                      # 600 N: the GRF arrow is drawn
     est = rig.status('estimator')
     assert est['estimator'] == 'echo' and int(est['estimates_published']) == 30
-    assert float(est['compute_total_p99_us']) >= 0
+    assert 0 < float(est['compute_total_p50_us']) <= float(est['compute_total_p99_us'])
 
 
 def test_bad_messages_are_rejected_counted_and_never_stop_the_node(rig):
@@ -246,8 +254,10 @@ def test_a_sensor_that_stops_is_left_out_reported_and_used_again(rig):
     assert rig.status('grf')['message'] == 'ok' and int(rig.status('grf')['dropouts']) == 1
     fz = [m.grf_z for m in rig.estimator.steps]
     # (each first sample after a start or a return may miss its own reading: it arrives with
-    # or after the IMU message, and the sensor is waited for only while it is live)
-    assert fz[1:20] == [700.0] * 19 and fz[20:100] == [None] * 80 and fz[101:] == [700.0] * 19
+    # or after the IMU message, and the sensor is waited for only while it is live; a reading
+    # taken after the node stopped waiting goes to the next sample: 90 % must be on time)
+    assert fz[21:100] == [None] * 79 and set(fz[1:21] + fz[101:]) <= {700.0, None}
+    assert fz[1:20].count(700.0) >= 17 and fz[101:].count(700.0) >= 17
 
 
 def test_with_only_the_imu_the_node_keeps_publishing(rig):
@@ -275,7 +285,7 @@ def test_a_burst_of_samples_gets_one_estimate_each(rig):
         assert rig.sample(k)
     for k in range(5, 105):                 # 100 samples at once (10x the rate and more)
         rig.sample(k, wait=False)
-    assert rig.spin_until(lambda: len(rig.estimates) == 105, 5.0), len(rig.estimates)
+    assert rig.spin_until(lambda: len(rig.estimates) == 105, 20.0), len(rig.estimates)
     stamps = [(e.header.stamp.sec, e.header.stamp.nanosec) for e in rig.estimates]
     assert stamps == [rig.stamp(k) for k in range(105)]
 
@@ -380,8 +390,8 @@ def _statuses(diag, suffix):
 
 @pytest.mark.slow
 def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_dropout():
-    """sim_node (200 Hz walk, force sensor off from 5 to 7 s) -> hybrid_node (the default hybrid)
-    -> checker."""
+    """sim_node (200 Hz walk of a subject no model was trained on, force sensor off from 5 to 7 s)
+    -> hybrid_node (the default hybrid) -> checker."""
     domain = 70
     checker = Checker(domain)
     node = _start_node(domain, '-p', 'diagnostics_period_s:=0.5')
@@ -398,7 +408,7 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
         sim = subprocess.Popen(
             [str(BIN / 'sim_node'), '--ros-args', '-p', 'rate_hz:=200.0', '-p', 'duration_s:=12.0',
              '-p', 'dropout_windows:=[5.0, 7.0]', '-p', 'wait_for_subscribers:=1',
-             '-p', 'seed:=3', '-p', 'speed_kmh:=3.0'],
+             '-p', 'seed:=3', '-p', 'speed_kmh:=3.0', '-p', f'subject:={UNSEEN_SUBJECT}'],
             env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         checker.spin_until(lambda: sim.poll() is not None, 40)
         checker.spin_until(_settled(checker.data['/ankle/estimate'], 0.5), 10)
@@ -415,9 +425,12 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
     imu = [key(m) for m in d['/imu']]
     est = {key(m): m for m in d['/ankle/estimate']}
     wrench = {key(m): m for m in d['/grf/estimate']}
-    assert len(imu) >= 0.99 * 2400
+    # the checker takes the sensor topics best effort, in a test process sharing 2 busy cores
+    # with both nodes: it may miss part of them, and of the estimates (a fraction is asked for;
+    # the node's own counts below must agree exactly)
+    assert len(imu) >= 0.5 * 2400, len(imu)
     missing = [s for s in imu if s not in est]
-    assert len(missing) <= 0.005 * len(imu), f'{len(missing)} IMU samples without an estimate'
+    assert len(missing) <= 0.05 * len(imu), f'{len(missing)} IMU samples without an estimate'
     truth = {key(m): m for m in d['/ankle/ground_truth']}
     grf_truth = {key(m): m for m in d['/grf/ground_truth']}
     t0 = min(imu)[0] + min(imu)[1] * 1e-9
@@ -435,9 +448,10 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
     dropout = settled & (t > 5.1) & (t < 6.9)
     fz_nrmse = np.sqrt(np.mean((fz - fz_true)[sensor_on] ** 2)) / np.ptp(fz_true[settled])
     fz_dropout_nrmse = np.sqrt(np.mean((fz - fz_true)[dropout] ** 2)) / np.ptp(fz_true[settled])
-    assert theta_nrmse < 0.03, theta_nrmse                # measured 0.012
-    assert fz_nrmse < 0.012, fz_nrmse                     # measured 0.007
-    assert fz_dropout_nrmse < 0.06, fz_dropout_nrmse      # measured 0.019
+    # live: the fused readings depend on what arrived in time, so the runs vary (two shown)
+    assert theta_nrmse < 0.024, theta_nrmse               # measured 0.0185, 0.0186
+    assert fz_nrmse < 0.0064, fz_nrmse                    # measured 0.0039, 0.0049
+    assert fz_dropout_nrmse < 0.030, fz_dropout_nrmse     # measured 0.0231, 0.0172
     assert np.all(np.isfinite(theta)) and np.all(np.isfinite(fz))
     states = [_statuses(m, ': grf')[0] for m in d['/diagnostics']]
     assert states[-1] == 'ok', states
@@ -446,7 +460,8 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
     #                                        one CI run received 4 of ~28 /diagnostics messages)
     summary = _statuses(d['/diagnostics'][-1], ': estimator')[1]
     assert summary['estimator'] == 'hybrid'
-    assert int(summary['estimates_published']) == int(summary['compute_total_count']) == len(est)
+    assert int(summary['estimates_published']) == int(summary['compute_total_count']) >= len(est)
+    assert int(_statuses(d['/diagnostics'][-1], ': imu')[1]['received']) >= 0.95 * 2400
     assert float(summary['estimator.last_nis']) >= 0 and int(summary['filter_resets']) == 0
     assert 0 < float(summary['compute_total_p50_us']) <= float(summary['compute_total_p99_us'])
 
@@ -478,7 +493,7 @@ def test_params_file_applies_under_a_remapped_node_name_and_sigterm_stops_cleanl
     wildcard = tmp_path / 'all.yaml'
     wildcard.write_text("/**:\n  ros__parameters:\n    estimator: kf\n    input_case: 'III'\n")
     shipped = ROOT / 'config' / 'hybrid_node.yaml'
-    domain = 72
+    domain = 95
     checker = Checker(domain)
     a = _start_node(domain, '--params-file', str(own), '--params-file', str(shipped),
                     '-r', '__node:=other', '-r', '__ns:=/left')

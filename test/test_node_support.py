@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from rclpy.serialization import serialize_message
 from rosbags.typesys import Stores, get_typestore
 
@@ -13,7 +14,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
 from ankle_estimator.core.factory import ESTIMATORS, make_estimator
-from ankle_estimator.interface import Estimate
+from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.ros.markers import LegGeometry, centre_of_pressure, grf_arrow, leg_points
 from ankle_estimator.nodes.params import (DEFAULTS, PARAMETERS, ConfigError, load_node_config,
                                          unknown_parameters)
@@ -200,7 +201,10 @@ def test_parameters_pass_through_and_unknown_names():
 def test_factory_builds_the_filters(name):
     extra = {'alpha': 0.5} if name == 'ukf' else {}
     est = make_estimator(name, body_mass_kg=70.0, **extra)
-    assert est.name == name and callable(est.step) and callable(est.reset)
+    assert est.name == name and est.cfg.alpha == extra.get('alpha', 1.0)
+    assert (est.health['body_mass_kg'], est.health['body_mass_source']) == (70.0, 'config')
+    e = est.step(Measurement(stamp=1.0, gyro_y=0.1, acc_z=9.8, grf_z=600.0, grf_x=0.0, grf_torque_y=5.0))
+    assert e.stamp == 1.0 and e.grf_z == pytest.approx(600.0, abs=1.0)   # the force reading, fused
 
 
 @pytest.mark.parametrize('kwargs, message', [
