@@ -385,27 +385,29 @@ def test_interrupted_write_leaves_nothing(own_bag, tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_sigterm_leaves_a_complete_bag_or_nothing(tmp_path):
-    long = simulate_trial(get_subject(0), 'walk', 3.0, duration_s=60.0, seed=3)
-    bag = write_trial_bag(tmp_path / 'long', long)
+def test_sigterm_while_replaying_leaves_nothing(tmp_path):
+    """SIGTERM once the estimator runs (its progress bar has started): exit 143, one line, no
+    output folder and no partial one."""
+    long = simulate_trial(get_subject(0), 'walk', 3.0, duration_s=300.0, seed=3)
+    bag = write_trial_bag(tmp_path / 'long', long, truth=False)
     out = tmp_path / 'out'
-    # ekf: a Python estimator, so that the replay (~3 s) is usually still running at the signal
-    proc = subprocess.Popen([SCRIPT, str(bag), str(out), '--estimator', 'ekf', '--no-progress'],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)
+    # a 5-minute bag and the ekf, a Python estimator: the replay runs for many seconds after
+    # its progress bar starts
+    proc = subprocess.Popen([SCRIPT, str(bag), str(out), '--estimator', 'ekf'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    os.set_blocking(proc.stderr.fileno(), False)
+    seen, end = b'', time.monotonic() + 60
+    while b'sample' not in seen and proc.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+        seen += proc.stderr.read() or b''
+    assert proc.poll() is None, 'finished before it could be stopped'
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
+    _, rest = proc.communicate(timeout=120)
+    err = (seen + rest).decode()
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.rstrip().splitlines()[-1].endswith('ankle_replay: interrupted, no output written')
     assert 'Traceback' not in err
-    if out.exists():              # it had finished writing (before or despite the signal)
-        assert len(read_output(out)[c.ANKLE_ESTIMATE]) == long.n
-    if proc.returncode == 128 + signal.SIGTERM:    # the replay's own handler
-        assert err.strip() == ('ankle_replay: interrupted, ' + (
-            f'after {out} was complete' if out.exists() else 'no output written'))
-    else:                          # finished (0), or killed before / after its handler was set
-        assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, err)
-        assert out.exists() or proc.returncode != 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == (['long', 'out'] if out.exists()
-                                                          else ['long'])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['long']
 
 
 def test_replay_error_is_raised_for_existing_output(own_bag, tmp_path):
@@ -433,16 +435,22 @@ def test_hybrid_replay_one_estimate_per_sample_no_nan(trial, own_bag, tmp_path):
 
 
 @needs_model
-def test_calibration_walk_is_used(trial, own_bag, tmp_path):
-    """--calibration with a walk of the same subject (with truth) changes the estimates; the
-    walk's truth calibrates, the replayed bag's truth is still never read."""
-    walk = simulate_trial(get_subject(1), 'walk', 3.0, duration_s=20.0, seed=12)
-    cal = write_trial_bag(tmp_path / 'cal', walk)
-    assert main([str(own_bag), str(tmp_path / 'plain'), '--estimator', 'hybrid',
-                 '--no-progress']) == 0
-    assert main([str(own_bag), str(tmp_path / 'calibrated'), '--estimator', 'hybrid',
+def test_calibration_walk_is_used(tmp_path):
+    """--calibration with a walk of the same user (with truth) removes the user's angle offset:
+    the replayed walk's angle error falls (a subject of the suite's own cohort: measured 7.32
+    -> 2.68 %, 0.37); only the calibration walk's truth is read."""
+    from ankle_estimator.core.metrics import nrmse_pct
+    from conftest import SUITE_COHORT_SEED
+    person = get_subject(1, seed=SUITE_COHORT_SEED)
+    cal = write_trial_bag(tmp_path / 'cal', simulate_trial(person, 'walk', 3.0, duration_s=20.0, seed=12))
+    trial = simulate_trial(person, 'walk', 4.0, duration_s=10.0, seed=13)
+    bag = write_trial_bag(tmp_path / 'walk', trial, truth=False)
+    assert main([str(bag), str(tmp_path / 'plain'), '--estimator', 'hybrid', '--no-progress']) == 0
+    assert main([str(bag), str(tmp_path / 'calibrated'), '--estimator', 'hybrid',
                  '--calibration', str(cal), '--no-progress']) == 0
     plain = estimates(read_output(tmp_path / 'plain'))
     calibrated = estimates(read_output(tmp_path / 'calibrated'))
     np.testing.assert_array_equal(plain['stamp'], calibrated['stamp'])
-    assert not np.array_equal(plain['theta'], calibrated['theta'])
+    warm = trial.t >= 2.0
+    errors = [nrmse_pct(trial.theta, e['theta'], warm) for e in (plain, calibrated)]
+    assert errors[1] < 0.5 * errors[0], errors
