@@ -427,12 +427,14 @@ def test_random_input_never_breaks_the_filter(name, steps):
 
 @pytest.fixture(scope='module')
 def walk():
-    """20 s of walking at 3 km/h of a subject the filters were not tuned on, with a 3 s dropout."""
+    """20 s of walking at 3 km/h of a subject of the suite's own cohort (conftest.SUITE_COHORT_SEED:
+    nothing was trained, tuned or published on it), with a 3 s dropout."""
     from ankle_estimator.core.filters import measurements_from_trial
     from ankle_sim.cohort import get_subject
     from ankle_sim.sensors import Faults
     from ankle_sim.simulate import simulate_trial
-    trial = simulate_trial(get_subject(2, seed=1), 'walk', 3.0, duration_s=20.0, rate_hz=200, seed=21,
+    from conftest import SUITE_COHORT_SEED
+    trial = simulate_trial(get_subject(2, seed=SUITE_COHORT_SEED), 'walk', 3.0, duration_s=20.0, rate_hz=200, seed=21,
                            faults=Faults(dropout_windows=[(8.0, 11.0)]))
     return trial, measurements_from_trial(trial)
 
@@ -448,8 +450,9 @@ def test_measurements_from_trial_respects_publication_masks(walk):
 
 @pytest.mark.parametrize('name', list(ESTIMATORS))
 def test_estimator_on_simulated_walk(name, walk):
-    """Loose bounds (normalized RMSE, % of the true range; measured: theta offset-free ~2,
-    theta_dot ~0.6, F_z ~0.35 with the sensor and ~40 inside the dropout, torque ~0.7)."""
+    """Bounds ~1.3x the largest of the three filters' (normalized RMSE, % of the true range;
+    measured: theta offset-free 1.43, theta_dot 0.43, F_z 0.40 with the sensor and 38.8 inside
+    the dropout, torque 0.71; body mass 0.07 % off)."""
     from ankle_estimator.core import metrics
     from ankle_estimator.core.filters import run_estimator
     trial, ms = walk
@@ -457,13 +460,13 @@ def test_estimator_on_simulated_walk(name, walk):
     r = run_estimator(est, ms)
     keep = trial.t >= 3.0
     on, drop = keep & trial.grf_published, keep & ~trial.grf_published
-    assert metrics.offset_free_nrmse_pct(trial.theta, r['theta'], keep) < 4.0
-    assert metrics.nrmse_pct(trial.theta_dot, r['theta_dot'], keep) < 1.5
-    assert metrics.nrmse_pct(trial.grf_z_true, r['grf_z'], on) < 1.0
-    assert metrics.nrmse_pct(trial.grf_z_true, r['grf_z'], drop) < 60.0
-    assert metrics.nrmse_pct(trial.ankle_moment, r['torque'], on) < 2.0
+    assert metrics.offset_free_nrmse_pct(trial.theta, r['theta'], keep) < 1.9
+    assert metrics.nrmse_pct(trial.theta_dot, r['theta_dot'], keep) < 0.55
+    assert metrics.nrmse_pct(trial.grf_z_true, r['grf_z'], on) < 0.52
+    assert metrics.nrmse_pct(trial.grf_z_true, r['grf_z'], drop) < 50.0
+    assert metrics.nrmse_pct(trial.ankle_moment, r['torque'], on) < 0.93
     assert est.health['body_mass_source'] == 'estimated'
-    assert abs(est.health['body_mass_kg'] - trial.body_mass_kg) < 0.02 * trial.body_mass_kg
+    assert abs(est.health['body_mass_kg'] - trial.body_mass_kg) < 0.005 * trial.body_mass_kg
     assert est.health['resets'] == 0 and est.health['covariance_repairs'] == 0
     for key in ('theta', 'theta_dot', 'grf_z', 'torque', 'std_theta', 'std_grf_z'):
         assert np.isfinite(r[key]).all()
