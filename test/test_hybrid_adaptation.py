@@ -157,3 +157,16 @@ def test_adaptation_parameters_are_checked():
         HybridConfig.from_dict({'grf_fit_window_s': 0.0})
     assert HybridConfig.from_dict({'theta_r_scale_max': 1.0}).theta_r_scale_max == 1.0
     assert make_estimator('hybrid', noise_adaptation=False, backend='native').cfg.noise_adaptation is False
+
+
+def test_the_angle_r_scale_stops_at_its_bound():
+    """theta_r_scale_max bounds the angle's R scale however much the LSTM disagrees with the
+    gyro (its check rho goes on rising: measured 7.7 unbounded, here bounded at 3)."""
+    trial, ms = _walk(1, 2.0, 8.0, dropouts=())
+    hybrid = _swing_scaled(HybridEstimator(config=HybridConfig(theta_r_scale_max=3.0)))
+    scales, checks = [], []
+    for m in ms:
+        hybrid.step(m)
+        scales.append(hybrid.adaptation['theta_r_scale'])
+        checks.append(hybrid.adaptation['theta_check'])
+    assert max(scales) == 3.0 and max(checks) > 5.0
