@@ -479,7 +479,9 @@ def truth_score(path, result: ReplayResult, namespace: str = '', remap=None) -> 
     range] of theta (and offset-free) and of F_z (and inside force dropouts, IMU samples without
     a /grf message), over every estimate; None without truth."""
     from ankle_estimator.core import metrics
-    bag = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
+    with warnings.catch_warnings():     # reported when the sensors were read
+        warnings.simplefilter('ignore')
+        bag = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
     if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
         return None
     aligned = align_to_imu(bag)
