@@ -41,7 +41,7 @@ def check_bag_equals_simulation(bag, params: dict, n: int, extra=()):
     grf = data.get(c.GRF)
     assert same(grf.stamp_ns, stamps[trial.grf_published])
     assert same(grf['force_z'], trial.grf_z[trial.grf_published])
-    assert same(grf['torque_y'], trial.grf_torque_y[trial.grf_published])
+    assert same(grf['torque_y'], -trial.grf_torque_y[trial.grf_published])   # REP 103 sign
     knee, emg = data.get(c.KNEE), data.get(c.EMG)
     assert same(knee.stamp_ns, stamps) and same(knee['position'], trial.knee)
     assert same(emg.stamp_ns, stamps) and same(emg['data'], trial.emg.astype(np.float32))

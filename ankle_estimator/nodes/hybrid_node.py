@@ -313,15 +313,18 @@ class HybridNode(Node):
                                        f'{self.resolve_topic_name(TOPICS[sensor])}')
 
     def summary(self) -> str:
-        """One line for the end of a run: samples, estimates, resets, rejected messages."""
+        """One line for the end of a run: samples, estimates, resets, rejected messages, and
+        the sensor values fused of those received."""
         report = self._assembler.report()
         resets = (self._node_resets + self._estimator_resets
                   + int(health_values(self._estimator).get('resets', 0)))
         rejected = ', '.join(f'{s} {report[s]["rejected"]}' for s in report
                              if 'rejected' in report[s])
+        fused = ', '.join(f'{s} {report[s]["used"]} of {report[s]["received"]}' for s in report
+                          if 'used' in report[s])
         return (f'{report["imu"]["received"]} IMU samples, {self._published} estimates published, '
                 f'{self._skipped} skipped, {resets} filter resets, {self._errors} callback errors; '
-                f'rejected messages: {rejected}')
+                f'rejected messages: {rejected}' + (f'; fused: {fused}' if fused else ''))
 
     def warn_unmatched_params_files(self, params_files: Dict[str, dict]) -> None:
         """Warn about a ``--params-file`` ({path: its content}) with no section for this node
