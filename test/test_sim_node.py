@@ -53,7 +53,7 @@ def check_bag_equals_simulation(bag, params: dict, n: int, extra=(), min_fractio
     assert same(imu['gyro_y'], trial.gyro_y[i]) and same(imu['acc_z'], trial.acc_z[i])
     grf = data.get(c.GRF)
     i = at(grf, trial.grf_published)
-    assert same(grf['force_z'], trial.grf_z[i]) and same(grf['torque_y'], trial.grf_torque_y[i])
+    assert same(grf['force_z'], trial.grf_z[i]) and same(grf['torque_y'], -trial.grf_torque_y[i])   # REP 103 sign
     knee, emg = data.get(c.KNEE), data.get(c.EMG)
     assert same(knee['position'], trial.knee[at(knee)])
     assert same(emg['data'], trial.emg[at(emg)].astype(np.float32))
