@@ -54,10 +54,12 @@ TOPIC_TYPES = {
 SENSOR_TOPICS = (IMU, GRF, KNEE, EMG)
 TRUTH_TOPICS = (ANKLE_TRUTH, GRF_TRUTH)
 
-#: The paper's input cases: which sensors besides the IMU the estimators use (EMG for its force plates).
-INPUT_CASES = ('I', 'II', 'III', 'IV')
+#: The input cases: which sensors besides the IMU the estimators use. I-IV are the paper's
+#: (EMG for its force plates); ``imu_grf`` (IMU + force sensor, the most common powered-prosthesis
+#: sensor set) and ``imu_only`` are the devices without knee encoder and EMG.
+INPUT_CASES = ('I', 'II', 'III', 'IV', 'imu_grf', 'imu_only')
 CASE_SENSORS = {'I': ('grf', 'emg'), 'II': ('emg', 'knee'), 'III': ('grf', 'knee'),
-                'IV': ('grf', 'knee', 'emg')}
+                'IV': ('grf', 'knee', 'emg'), 'imu_grf': ('grf',), 'imu_only': ()}
 
 DEFAULT_RATE_HZ = 200.0
 MAX_RATE_HZ = 1000.0

@@ -19,7 +19,7 @@ def make_estimator(name: str, input_case: str = 'IV', model_path: Optional[str] 
                    backend: str = 'native', grf_model_path: Optional[str] = None, **config) -> Estimator:
     """A new estimator ``name`` (hybrid | ukf | ekf | kf | lstm).
 
-    ``input_case``: the paper's sensor set I-IV (the LSTM's inputs); ``model_path``: LSTM model
+    ``input_case``: the sensor set (contract.INPUT_CASES: the paper's I-IV, imu_grf, imu_only; the LSTM's inputs); ``model_path``: LSTM model
     file for hybrid and lstm (None = the shipped default of the case); ``grf_model_path``
     (hybrid only): the LSTM of its F_z pseudo-measurement (None = with the shipped model, the
     shipped end-to-end model of the case where there is one, else the ``model_path`` model

@@ -228,7 +228,8 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     if len(cases) > 1:
         for metric in ('grf_nrmse', 'ankle_nrmse_offset_free', 'ankle_nrmse', 'grf_nrmse_dropout'):
             t = Table(f'case_{metric}', f'{METRIC_TITLES[metric]} per input case (walking; I '
-                      f'EMG+GRF, II EMG+knee, III GRF+knee, IV all)', 'model', list(cases), rows)
+                      f'EMG+GRF, II EMG+knee, III GRF+knee, IV all, imu_grf force sensor, '
+                      f'imu_only IMU alone)', 'model', list(cases), rows)
             t.cells = relabel(pivot(walk_all, metric, label, lambda s: s['case'], labels, cases))
             out.append(('Per input case', t))
 

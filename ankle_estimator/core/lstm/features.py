@@ -1,4 +1,5 @@
-"""LSTM input features for the paper's four input cases, per sample and vectorized.
+"""LSTM input features of the input cases (the paper's four and ``imu_grf``, ``imu_only``),
+per sample and vectorized.
 
 Signals are grouped by the sensor that publishes them; each group has one explicit 0/1
 ``<group>_missing`` feature (1 = that sensor gave nothing usable at this sample: not published,
@@ -24,12 +25,14 @@ import numpy as np
 from ankle_estimator.contract import EMG_MUSCLES, G, INPUT_CASES as CASES
 from ankle_estimator.interface import Measurement
 
-#: Sensor groups used by each input case of the paper; the IMU is always available.
+#: Sensor groups used by each input case (contract.CASE_SENSORS); the IMU is always available.
 CASE_GROUPS = {
     'I': ('imu', 'emg', 'grf'),            # EMG + GRF
     'II': ('imu', 'emg', 'knee'),          # EMG + knee angle
     'III': ('imu', 'grf', 'knee'),         # GRF + knee angle
     'IV': ('imu', 'emg', 'grf', 'knee'),   # EMG + GRF + knee angle
+    'imu_grf': ('imu', 'grf'),             # IMU + force sensor
+    'imu_only': ('imu',),                  # IMU alone
 }
 
 GROUP_SIGNALS = {
@@ -44,7 +47,7 @@ CLIP_STD = 10.0
 
 
 def check_case(case: str) -> str:
-    """Return ``case`` if it is one of I, II, III, IV, else raise ValueError."""
+    """Return ``case`` if it is one of the input cases, else raise ValueError."""
     if case not in CASE_GROUPS:
         raise ValueError(f'unknown input case {case!r}: expected one of {", ".join(CASES)}')
     return case

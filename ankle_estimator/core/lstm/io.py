@@ -31,7 +31,7 @@ class ModelError(ValueError):
 
 
 def default_model_path(case: str) -> Path:
-    """Path of the shipped default model of input case ``case`` (I, II, III or IV)."""
+    """Path of the shipped default model of input case ``case`` (contract.INPUT_CASES)."""
     return MODELS_DIR / f'lstm_case{check_case(case)}.safetensors'
 
 
