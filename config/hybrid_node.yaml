@@ -6,7 +6,7 @@ hybrid_node:
   ros__parameters:
     estimator: hybrid          # hybrid | ukf | ekf | kf | lstm
     backend: native            # native (C step of hybrid and ukf) | python (reference classes)
-    input_case: IV             # I EMG+GRF | II EMG+knee | III GRF+knee | IV all
+    input_case: auto           # I EMG+GRF | II EMG+knee | III GRF+knee | IV all | imu_grf | imu_only | auto (richest present)
     model_path: ''             # '' = shipped default model of the input case (+ the end-to-end one for F_z, case IV)
     calibration: ''            # per-user calibration file; '' = none
     body_mass_kg: 0.0          # [kg]; 0 = estimate online
@@ -14,6 +14,7 @@ hybrid_node:
     grf_timeout_s: 0.05        # a silent sensor is left out after this [s] ...
     knee_timeout_s: 0.1
     emg_timeout_s: 0.1
+    case_switch_s: 0.5         # auto: timed out this much longer -> smaller case; delivering this long -> back [s]
     hold_sensors: ''           # e.g. 'emg': reuse its last value until the timeout
     sync_tolerance_s: 0.0005   # stamped value up to this much newer than the IMU sample fuses [s]
     emg_tolerance_s: 0.0005    # the same for EMG (no header: stamped by arrival vs the IMU) [s]

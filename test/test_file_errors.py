@@ -245,7 +245,7 @@ def test_a_model_for_another_input_case_is_reported(files, capsys):
     results = {name: (rc, error_lines(out + err))
                for name, (rc, out, err) in run_all({'node lstm II': node}, ros_env(101), 15).items()}
     for name, options in (('replay lstm II', ['--estimator', 'lstm', '--input-case', 'II']),
-                          ('replay hybrid IV', ['--estimator', 'hybrid'])):
+                          ('replay hybrid IV', ['--estimator', 'hybrid', '--input-case', 'IV'])):
         rc, out, err = replay_cli([files['bag'], files['dir'] / name.replace(' ', '_'), '--no-progress',
                                    '--model', CASE_I, *options], capsys)
         results[name] = (rc, error_lines(out + err))

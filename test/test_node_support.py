@@ -150,7 +150,7 @@ def test_defaults_are_valid_and_match_the_shipped_yaml():
                              .read_text())['hybrid_node']['ros__parameters']
     assert shipped == DEFAULTS
     cfg = load_node_config({})
-    assert cfg.estimator_kwargs() == dict(name='hybrid', backend='native', input_case='IV',
+    assert cfg.estimator_kwargs() == dict(name='hybrid', backend='native', input_case='auto',
                                           model_path=None, calibration=None, body_mass_kg=None)
     assert cfg.sync.enabled == ('grf', 'knee', 'emg')
 
@@ -159,9 +159,12 @@ def test_backend_parameter_selects_the_reference_classes():
     from ankle_estimator.core.factory import make_estimator
     from ankle_estimator.core.hybrid import HybridEstimator
     from ankle_estimator.core.native import NativeHybridEstimator
-    native = make_estimator(**load_node_config({}).estimator_kwargs())
-    python = make_estimator(**load_node_config({'backend': 'python'}).estimator_kwargs())
+    from ankle_estimator.nodes.node_estimator import node_estimator
+    native = make_estimator(**load_node_config({'input_case': 'IV'}).estimator_kwargs())
+    python = make_estimator(**load_node_config({'input_case': 'IV', 'backend': 'python'}).estimator_kwargs())
     assert isinstance(native, NativeHybridEstimator) and isinstance(python, HybridEstimator)
+    auto = node_estimator(load_node_config({'backend': 'python'}), sensors=('grf', 'knee', 'emg'))
+    assert auto.case == 'IV' and type(auto.active) is HybridEstimator
     with pytest.raises(ConfigError, match="parameter 'backend': 'c' is not allowed; allowed: native, python"):
         load_node_config({'backend': 'c'})
 

@@ -98,6 +98,8 @@ def test_auto_case_is_the_richest_case_of_the_topics():
     assert ev.auto_case({c.IMU, c.GRF, c.KNEE}) == 'III'
     assert ev.auto_case({c.IMU, c.GRF, c.EMG}) == 'I'
     assert ev.auto_case({c.IMU, c.KNEE, c.EMG}) == 'II'
+    assert ev.auto_case({c.IMU, c.GRF}) == 'imu_grf'
+    assert ev.auto_case({c.IMU, c.KNEE}) == ev.auto_case({c.IMU}) == 'imu_only'
 
 
 def test_samples_without_truth_get_no_training_weight(bags):

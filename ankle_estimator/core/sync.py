@@ -51,6 +51,7 @@ from typing import Dict, FrozenSet, Optional, Tuple
 import numpy as np
 
 from ankle_estimator.contract import CASE_SENSORS, EMG_MUSCLES, GRF_FRAME, IMU_FRAME, INPUT_CASES, KNEE_JOINT
+from ankle_estimator.core.auto_case import AUTO
 from ankle_estimator.core.clock import ClockOffset
 from ankle_estimator.interface import Measurement
 
@@ -298,12 +299,16 @@ class MeasurementAssembler:
     def _check_stamp(self, stamp: float, previous: Optional[float], now: Optional[float],
                      clock: ClockOffset):
         """None if ``stamp`` is acceptable, 'jump' for a new timeline, else the reason; a valid
-        stamp received at ``now`` updates the stream's ``clock`` offset."""
+        stamp received at ``now`` updates the stream's ``clock`` offset. The future check takes
+        the IMU's offset once there is one: the sensors fused by stamp share the IMU's clock, and
+        the IMU's offset is current while a sensor that was out for a while has a stale one."""
         if not math.isfinite(stamp) or stamp <= 0.0:
             return f'invalid stamp {stamp!r} (zero, negative or not finite)'
         c = self.config
         if now is not None and math.isfinite(now):
             clock.update(stamp, now)
+            if self.imu_clock.offset is not None:
+                clock = self.imu_clock
             ahead = clock.ahead(stamp, now)
             if c.max_future_s > 0.0 and ahead > c.max_future_s:
                 return (f'stamp {ahead:+.3f} s in the future (beyond the clock offset '
@@ -450,8 +455,11 @@ _VALIDATORS = {'grf': _grf_value, 'knee': _knee_value, 'emg': _emg_value}
 
 
 def config_for_case(input_case: str, **overrides) -> SyncConfig:
-    """SyncConfig fusing the sensors of ``input_case`` (contract.INPUT_CASES), with other fields overridden."""
+    """SyncConfig fusing the sensors of ``input_case`` (contract.INPUT_CASES; ``'auto'``: every
+    sensor), with other fields overridden."""
+    if input_case == AUTO:
+        return SyncConfig(enabled=SENSORS, **overrides)
     if input_case not in CASE_SENSORS:
-        raise ValueError(f'input_case {input_case!r}; allowed: {", ".join(INPUT_CASES)}')
+        raise ValueError(f'input_case {input_case!r}; allowed: {", ".join(INPUT_CASES)}, {AUTO}')
     return SyncConfig(enabled=CASE_SENSORS[input_case], **overrides)
 

@@ -50,6 +50,7 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core import metrics
+from ankle_estimator.core.auto_case import AUTO
 from ankle_estimator.core.factory import ESTIMATORS, INPUT_CASES
 from ankle_estimator.interface import one_line
 
@@ -58,7 +59,7 @@ CALIBRATED = 'hybrid+cal'         # label of the hybrid calibrated on the subjec
 WARMUP_S = 2.0                 # not scored at the start of every bag [s]
 SHORT_WARMUP_S = 0.3           # ... of a bag shorter than SHORT_BAG_S [s]
 SHORT_BAG_S = 10.0
-AUTO_CASE = 'auto'             # per bag, the richest input case its sensor topics allow
+AUTO_CASE = AUTO                # per bag, the richest input case its sensor topics allow
 PHASE_BINS = 50                # gait-cycle bins of the error-over-the-cycle plot
 HEEL_STRIKE_FRACTION = 0.05    # heel strike: true F_z rising through this fraction of its peak
 TRACE_STRIDES = 3              # strides shown in the estimate-vs-truth plot
@@ -149,14 +150,11 @@ def trial_infos(bag) -> list:
 
 
 def auto_case(topics) -> str:
-    """The richest input case (IV, I, III, II, in that order) whose sensor topics all have
-    messages in ``topics``; III when none fits (its missing sensors then count as dropouts)."""
-    from ankle_estimator.contract import CASE_SENSORS
-    have = {s for s, topic in (('grf', c.GRF), ('knee', c.KNEE), ('emg', c.EMG)) if topic in topics}
-    for case in ('IV', 'I', 'III', 'II'):
-        if set(CASE_SENSORS[case]) <= have:
-            return case
-    return 'III'
+    """The richest input case (:data:`ankle_estimator.core.auto_case.CASE_ORDER`: IV, I, III,
+    II, imu_grf, imu_only) whose sensor topics all have messages in ``topics``."""
+    from ankle_estimator.core.auto_case import richest_case
+    return richest_case(s for s, topic in (('grf', c.GRF), ('knee', c.KNEE), ('emg', c.EMG))
+                        if topic in topics)
 
 
 def with_sensor_noise(bag, seed: int):
@@ -613,11 +611,11 @@ def parse_args(argv):
                         '(replacing an earlier test set there) and evaluate it')
     p.add_argument('--estimators', nargs='+', default=list(ESTIMATORS), choices=ESTIMATORS,
                    metavar='NAME', help=f'estimators to score (default: all: {" ".join(ESTIMATORS)})')
-    p.add_argument('--cases', nargs='+', default=['IV', 'I', 'II', 'III'],
+    p.add_argument('--cases', nargs='+', default=['IV', 'I', 'II', 'III', 'imu_grf', 'imu_only'],
                    choices=list(INPUT_CASES) + [AUTO_CASE], metavar='C',
                    help='input cases; the first is the one of the main tables, the others run on '
-                        'walking bags (default: IV I II III); "auto": per bag the richest case '
-                        'its sensor topics allow (IV, I, III, II)')
+                        'walking bags (default: IV I II III imu_grf imu_only); "auto": per bag the '
+                        'richest case its sensor topics allow (IV, I, III, II, imu_grf, imu_only)')
     p.add_argument('--model', metavar='PATH',
                    help='LSTM model (.safetensors with its .json sidecar, e.g. from ankle_train) '
                         'of the lstm and hybrid estimators, instead of the shipped default; its '

@@ -2,7 +2,8 @@
 
 A thin rclpy wrapper: messages are decoded by :mod:`ankle_estimator.ros.convert`, validated and
 matched to IMU samples by :class:`ankle_estimator.core.sync.MeasurementAssembler`, and stepped
-through the estimator that :func:`ankle_estimator.core.factory.make_estimator` builds. Parameters:
+through the estimator that :func:`ankle_estimator.nodes.node_estimator.node_estimator` builds
+(``input_case: auto``: the case switches with the sensors present). Parameters:
 :mod:`ankle_estimator.nodes.params` (``hybrid_node --help`` prints them).
 
 Subscribes (relative names, sensor-data QoS): ``imu``, ``grf``, ``knee/joint_states``, ``emg``
@@ -32,7 +33,6 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.interface import estimate_is_finite, health_values, one_line
 from ankle_estimator.ros.markers import LegGeometry
 from ankle_estimator.nodes.params import (DEFAULTS, load_node_config, parameter_table,
@@ -42,6 +42,7 @@ from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnosti
                                          read_float32_array, read_grf, read_imu,
                                          read_joint_state)
 from ankle_estimator.core.sync import MeasurementAssembler, report_problems, report_rates, sensor_statuses
+from ankle_estimator.nodes.node_estimator import node_estimator, pin_model_case
 from ankle_estimator.nodes.timing import DurationStats, stamp_latency_ns
 
 NODE_NAME = 'hybrid_node'
@@ -82,9 +83,9 @@ class HybridNode(Node):
         unknown = unknown_parameters(values)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
-        self.config = cfg = load_node_config(values)
+        self.config = cfg = pin_model_case(load_node_config(values))
         self._estimator = (estimator if estimator is not None
-                           else make_estimator(**cfg.estimator_kwargs()))
+                           else node_estimator(cfg, on_switch=self.get_logger().info))
         self._assembler = MeasurementAssembler(cfg.sync)
         self._sim_time = self.get_parameter('use_sim_time').value
         self._out = EstimateMessages()

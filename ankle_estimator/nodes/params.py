@@ -11,6 +11,7 @@ import math
 from typing import Any, Dict, Tuple
 
 from ankle_estimator.contract import INPUT_CASES
+from ankle_estimator.core.auto_case import AUTO
 from ankle_estimator.core.factory import BACKENDS, ESTIMATORS
 from ankle_estimator.core.sync import SENSORS, SyncConfig, config_for_case
 
@@ -32,8 +33,10 @@ PARAMETERS = (
     Param('estimator', 'hybrid', 'which estimator runs', choices=ESTIMATORS),
     Param('backend', 'native', "native: the hybrid's and the ukf's step in C; python: the "
           'reference classes (the same numbers, ~13x slower)', choices=BACKENDS),
-    Param('input_case', 'IV', "sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, "
-          'IV all (unused sensors are not subscribed)', choices=INPUT_CASES),
+    Param('input_case', 'auto', "sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, "
+          'IV all, imu_grf the force sensor, imu_only none (unused sensors are not subscribed); '
+          'auto: the richest case of the sensors received in the first second, a smaller one '
+          'while a sensor it needs is out (see case_switch_s)', choices=INPUT_CASES + (AUTO,)),
     Param('model_path', '', "LSTM model file; '' = the shipped default of the input case (for "
           "case IV the hybrid then takes F_z in dropouts from the shipped end-to-end model)"),
     Param('calibration', '', "per-user calibration file produced by calibration; '' = none"),
@@ -42,6 +45,9 @@ PARAMETERS = (
     Param('grf_timeout_s', 0.05, 'force sensor left out after this silence [s]', positive=True),
     Param('knee_timeout_s', 0.1, 'knee encoder left out after this silence [s]', positive=True),
     Param('emg_timeout_s', 0.1, 'EMG left out after this silence [s]', positive=True),
+    Param('case_switch_s', 0.5, 'input_case auto: a sensor timed out this much longer than its '
+          'timeout switches to a smaller case, delivering this long switches back [s]',
+          positive=True),
     Param('hold_sensors', '', "comma-separated sensors (grf, knee, emg) whose last value is reused "
           "until its timeout instead of once; '' = none"),
     Param('sync_tolerance_s', 0.0005, 'a stamped value up to this much newer than the IMU sample '
@@ -92,6 +98,7 @@ class NodeConfig:
     diagnostics_period_s: float
     executor: str
     estimator_params: Dict[str, Any]
+    case_switch_s: float = 0.5     # input_case auto (see the parameter)
 
     def estimator_kwargs(self) -> Dict[str, Any]:
         """Arguments of :func:`ankle_estimator.core.factory.make_estimator` for this configuration."""
@@ -150,7 +157,8 @@ def load_node_config(values: Dict[str, Any]) -> NodeConfig:
         publish_markers=v['publish_markers'], marker_rate_hz=v['marker_rate_hz'],
         marker_frame_id=v['marker_frame_id'], body_height_m=v['body_height_m'],
         diagnostics_period_s=v['diagnostics_period_s'], executor=v['executor'],
-        estimator_params=estimator_params)
+        estimator_params=estimator_params,
+        case_switch_s=v['case_switch_s'])
 
 
 def parameter_table() -> str:

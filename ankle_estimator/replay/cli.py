@@ -13,15 +13,17 @@ from pathlib import Path
 from typing import Optional
 
 from ankle_estimator import contract as c
+from ankle_estimator.core.auto_case import AUTO
 from ankle_estimator.core.factory import ESTIMATORS, INPUT_CASES
 from ankle_estimator.interface import one_line
 from ankle_estimator.io.bags import BagError
 from ankle_estimator.io.estimate_bag import write_estimate_bag
 from ankle_estimator.io.messages import TYPESTORE
 from ankle_estimator.nodes.params import ConfigError, unknown_parameters
-from ankle_estimator.replay.pipeline import (PROG, ReplayError, ReplayResult, build_estimator,
-                                             calibration_from_bag, is_bag_path, load_params_file,
-                                             node_config, read_input, replay_bagdata)
+from ankle_estimator.replay.pipeline import (PROG, ReplayError, ReplayResult, bag_sensors,
+                                             build_estimator, calibration_from_bag, is_bag_path,
+                                             load_params_file, node_config, read_input,
+                                             replay_bagdata)
 
 
 class Terminated(BaseException):
@@ -59,8 +61,10 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     if bag.imu is None:
         raise ReplayError(f'{in_path}: no {c.IMU} messages, nothing to step the estimator on')
     cal = calibration_from_bag(calibration, config, namespace) if walk else None
-    est = build_estimator(config, cal)
+    case_log = []
+    est = build_estimator(config, cal, bag_sensors(bag), case_log.append)
     result = replay_bagdata(bag, est, config, progress=progress)
+    result.case_log = case_log
     if not len(result.series):
         raise ReplayError(f'{in_path}: the estimator produced no estimate '
                           f'({result.counters["samples_skipped"]} IMU samples rejected)')
@@ -80,9 +84,10 @@ def parse_args(argv):
     p.add_argument('input', metavar='IN', help='rosbag2 folder (MCAP or sqlite3) or .mcap file')
     p.add_argument('output', metavar='OUT', help='new bag folder to write (must not exist)')
     p.add_argument('--estimator', choices=ESTIMATORS, help='default: hybrid (as the node)')
-    p.add_argument('--input-case', choices=INPUT_CASES,
-                   help='sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, IV all '
-                        '(default: IV)')
+    p.add_argument('--input-case', choices=INPUT_CASES + (AUTO,),
+                   help='sensors besides the IMU: I EMG+GRF, II EMG+knee, III GRF+knee, IV all, '
+                        'imu_grf the force sensor, imu_only none; auto (default): the richest '
+                        "case of the bag's topics, a smaller one while a sensor is out")
     p.add_argument('--model', help='LSTM model file (default: the shipped model of the case)')
     p.add_argument('--calibration', metavar='CAL',
                    help='calibration walk of the user (a bag with ground truth: the estimator is '
@@ -129,6 +134,8 @@ def main(argv=None) -> int:
     print(f'{PROG}: wrote {args.output}: {n["estimates_published"]} estimates, '
           f'{n["samples_skipped"]} IMU samples skipped, {n["filter_resets"]} resets'
           + summary_details(n))
+    for line in result.case_log:
+        print(f'{PROG}: {line}')
     return 0
 
 

@@ -6,7 +6,8 @@ see them. Its sensor messages are fed in bag log-time order (= the order a node 
 through what ``hybrid_node`` runs per message (:class:`NodePipeline`): the same
 :class:`~ankle_estimator.core.sync.MeasurementAssembler` (validation, fusion by stamp, waiting up to
 ``max_wait_s`` for the sensors due at an IMU stamp), the same estimator from
-:func:`~ankle_estimator.core.factory.make_estimator`, the same resets (time jump, non-finite estimate,
+:func:`~ankle_estimator.nodes.node_estimator.node_estimator` (``input_case: auto``: starting from
+the richest case of the sensors the bag has), the same resets (time jump, non-finite estimate,
 estimator exception) and the node's parameters (:mod:`ankle_estimator.nodes.params`: its
 defaults, or its YAML file with ``--params-file``).
 Waiting is measured in log time: a pending IMU sample is estimated when its sensors have
@@ -20,21 +21,21 @@ clock), so replaying twice gives the same bag.
 """
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from ankle_estimator import contract as c
-from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset, report_problems,
                                        report_rates, sensor_statuses)
 from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
                                        one_line)
 from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor_bag
 from ankle_estimator.io.estimate_bag import DiagnosticsRecord, EstimateSeries
-from ankle_estimator.nodes.params import DEFAULTS, NodeConfig, load_node_config
+from ankle_estimator.nodes.node_estimator import node_estimator, pin_model_case
+from ankle_estimator.nodes.params import DEFAULTS, ConfigError, NodeConfig, load_node_config
 
 PROG = 'ankle_replay'
 _IMU, _GRF, _KNEE, _EMG = 0, 1, 2, 3
@@ -55,6 +56,7 @@ class ReplayResult:
     imu_index: np.ndarray       # row of bag.imu (stamp-sorted) each estimate belongs to
     diagnostics: list           # DiagnosticsRecord, ~1 per second of bag time
     counters: dict              # final counters of the node pipeline
+    case_log: list = field(default_factory=list)   # input_case auto: its choice and switches
 
 
 def node_config(estimator: Optional[str] = None, input_case: Optional[str] = None,
@@ -69,7 +71,13 @@ def node_config(estimator: Optional[str] = None, input_case: Optional[str] = Non
              'calibration': None if calibration is None else str(calibration),
              'body_mass_kg': None if body_mass_kg is None else float(body_mass_kg)}
     values.update({k: v for k, v in given.items() if v is not None})
-    return load_node_config(values)
+    config = load_node_config(values)
+    try:
+        return pin_model_case(config)
+    except ValueError as err:
+        if isinstance(err, ConfigError):
+            raise
+        raise ReplayError(one_line(err)) from None
 
 
 def load_params_file(path) -> dict:
@@ -297,14 +305,12 @@ def _series(rows: list, imu) -> EstimateSeries:
                           imu.log_ns[index].astype(np.int64), covariance=cov, **column)
 
 
-def build_estimator(config: NodeConfig, calibration=None):
+def build_estimator(config: NodeConfig, calibration=None, sensors=None, on_switch=None):
     """The node's estimator for ``config`` (with a :class:`~ankle_estimator.core.calibration.
-    Calibration` object if given); a bad model or calibration -> ReplayError."""
-    kwargs = config.estimator_kwargs()
-    if calibration is not None:
-        kwargs['calibration'] = calibration
+    Calibration` object if given; ``input_case: auto``: ``sensors`` = the bag's, ``on_switch``
+    gets every case switch as one line); a bad model or calibration -> ReplayError."""
     try:
-        return make_estimator(**kwargs)
+        return node_estimator(config, calibration, sensors, on_switch)
     except (ValueError, OSError) as err:
         raise ReplayError(one_line(err)) from None
     except NotImplementedError as err:
@@ -348,12 +354,18 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = ''):
     recorder = _MeasurementRecorder()
     index = replay_bagdata(bag, recorder, config).imu_index
     truth = align_to_imu(bag).values
-    make = lambda cal: build_estimator(config, cal)   # noqa: E731
+    make = lambda cal: build_estimator(config, cal, bag_sensors(bag))   # noqa: E731
     try:
         return calibrate(make, recorder.measurements, truth['theta'][index],
                          truth['grf_z_true'][index], source=str(path))
     except ValueError as err:
         raise ReplayError(one_line(err)) from None
+
+
+def bag_sensors(bag: BagData) -> tuple:
+    """The sensors besides the IMU whose topics have messages in ``bag``."""
+    return tuple(s for s in SENSORS if bag.get(_KIND_TOPIC[_SENSOR_KIND[s]]) is not None
+                 and len(bag.get(_KIND_TOPIC[_SENSOR_KIND[s]])))
 
 
 def read_input(path, namespace: str = '') -> BagData:

@@ -1,0 +1,169 @@
+"""``input_case: auto``: the richest input case whose sensors are present, a smaller one while a
+sensor it needs is lost, and back when it returns (no ROS; hybrid_node and replay use it).
+
+The sensors present are given (replay: the topics the bag has) or are those that delivered a
+value in the first :data:`STARTUP_S` of stamps (the node; meanwhile the richest case of the
+sensors seen so far runs). After that a sensor is *lost* once it has been silent for its timeout
+plus ``switch_after_s``, and *back* once it has delivered for ``switch_after_s`` without timing
+out; the case is always the richest of :data:`CASE_ORDER` whose sensors are not lost.
+
+A switch builds the estimator of the new case (with the body mass the previous one was using,
+so that an IMU-only estimator does not fall back to the prior) and warms it up on the
+measurements of the last :data:`HISTORY_S` (without the sensors the new case does not use), so
+it starts from the state it would have had, had it run all along. Every switch is passed to
+``on_switch`` as one line and counted in :attr:`AutoCaseEstimator.health`.
+"""
+from collections import deque
+import dataclasses
+from typing import Callable, Dict, Iterable, Optional
+
+from ankle_estimator.contract import CASE_SENSORS
+from ankle_estimator.interface import Estimate, Measurement
+
+AUTO = 'auto'
+#: The input cases from the richest down: ``auto`` takes the first whose sensors are available.
+CASE_ORDER = ('IV', 'I', 'III', 'II', 'imu_grf', 'imu_only')
+STARTUP_S = 1.0     # [s] of stamps whose sensors choose the first case (the node)
+HISTORY_S = 5.0     # [s] of measurements a new case's estimator is warmed up on
+_FIELDS = {'grf': ('grf_z', 'grf_x', 'grf_torque_y'), 'knee': ('knee',), 'emg': ('emg',)}
+
+
+def richest_case(sensors: Iterable[str]) -> str:
+    """The first case of :data:`CASE_ORDER` whose sensors (besides the IMU) are all in ``sensors``."""
+    have = set(sensors)
+    return next(case for case in CASE_ORDER if set(CASE_SENSORS[case]) <= have)
+
+
+def delivered(m: Measurement) -> set:
+    """The sensors besides the IMU that have a value in ``m``."""
+    return {s for s, names in _FIELDS.items() if getattr(m, names[0]) is not None}
+
+
+def for_case(m: Measurement, case: str) -> Measurement:
+    """``m`` without the values of the sensors ``case`` does not use."""
+    unused = [f for s, names in _FIELDS.items() if s not in CASE_SENSORS[case] for f in names]
+    return dataclasses.replace(m, **{f: None for f in unused}) if unused else m
+
+
+class SensorPresence:
+    """Which sensors are available, from the values they deliver (stamps [s])."""
+
+    def __init__(self, timeouts: Dict[str, float], switch_after_s: float):
+        self.timeouts, self.switch_after_s = timeouts, switch_after_s
+        self.available: set = set()
+        self._last: Dict[str, float] = {}        # stamp of the sensor's latest value
+        self._run: Dict[str, float] = {}         # start of its current run of values
+
+    def start(self, sensors: Iterable[str], stamp: float) -> None:
+        """Take ``sensors`` as available from ``stamp`` on (at start-up, or on a new timeline)."""
+        self.available = set(sensors)
+        self._last = {s: stamp for s in self.available}
+        self._run = dict(self._last)
+
+    def update(self, m: Measurement) -> set:
+        """Account for ``m``; the available sensors."""
+        t = m.stamp
+        for s in delivered(m):
+            if s not in self._last or t - self._last[s] > self.timeouts[s]:
+                self._run[s] = t                  # a new run of values after a silence
+            self._last[s] = t
+        for s, last in self._last.items():
+            silent = t - last
+            if s in self.available and silent > self.timeouts[s] + self.switch_after_s:
+                self.available.discard(s)
+            elif (s not in self.available and silent <= self.timeouts[s]
+                  and t - self._run[s] >= self.switch_after_s):
+                self.available.add(s)
+        return self.available
+
+
+class AutoCaseEstimator:
+    """An estimator that runs the estimator ``make(case, body_mass_kg)`` of the richest case
+    available (see the module). ``sensors``: the sensors present from the start (None: those of
+    the first :data:`STARTUP_S`); ``timeouts``: per sensor [s]; ``on_switch``: called with one
+    line per switch."""
+
+    def __init__(self, make: Callable[[str, Optional[float]], object], timeouts: Dict[str, float],
+                 switch_after_s: float, sensors: Optional[Iterable[str]] = None,
+                 on_switch: Optional[Callable[[str], None]] = None):
+        self._make, self._on_switch = make, on_switch
+        self._given = None if sensors is None else set(sensors)
+        self._presence = SensorPresence(timeouts, switch_after_s)
+        self._history: deque = deque()
+        self.switches = 0
+        self.last_switch = ''
+        self._retired_resets = 0
+        self.case = richest_case(self._given or ())
+        self.active = make(self.case, None)
+        self.name = self.active.name
+        self._start: Optional[float] = None
+        self._seen: set = set()
+        self._chosen = False                       # start-up over, the first case announced
+
+    def __getattr__(self, name: str):
+        """Everything else (body mass, model, ...) is the running estimator's."""
+        if name == 'active':
+            raise AttributeError(name)
+        return getattr(self.active, name)
+
+    @property
+    def health(self) -> dict:
+        health = dict(getattr(self.active, 'health', None) or {})
+        health['resets'] = int(health.get('resets', 0)) + self._retired_resets
+        health.update(input_case=self.case, case_switches=self.switches,
+                      last_case_switch=self.last_switch)
+        return health
+
+    def reset(self) -> None:
+        """A new timeline: the active estimator reset, the history and the sensors' times
+        forgotten (the available sensors stay available)."""
+        self.active.reset()
+        self._history.clear()
+        self._start = None
+
+    def step(self, m: Measurement) -> Estimate:
+        t = m.stamp
+        if self._start is None:                    # the first sample of a timeline
+            self._start = t
+            self._presence.start(self._given if self._given is not None
+                                 else self._presence.available, t)
+        before = set(self._presence.available)
+        if self._given is None and not self._chosen and t - self._start < STARTUP_S:
+            self._seen |= delivered(m)             # start-up: the sensors of the first second
+            self._presence.start(self._seen, t)
+            target = richest_case(self._seen)
+        else:
+            if not self._chosen:
+                self._announce()
+            target = richest_case(self._presence.update(m))
+        if target != self.case:
+            now = self._presence.available
+            self._switch(target, t, ', '.join([f'{s} lost' for s in sorted(before - now)]
+                                              + [f'{s} back' for s in sorted(now - before)]))
+        self._history.append(m)
+        while t - self._history[0].stamp > HISTORY_S:
+            self._history.popleft()
+        return self.active.step(for_case(m, self.case))
+
+    def _switch(self, case: str, stamp: float, reason: str) -> None:
+        source = getattr(self.active, 'body_mass_source', None)
+        mass = self.active.body_mass_kg if source in ('estimated', 'config') else None
+        self._retired_resets += int((getattr(self.active, 'health', None) or {}).get('resets', 0))
+        estimator = self._make(case, mass)
+        for old in self._history:                  # warm up on the recent past
+            estimator.step(for_case(old, case))
+        self.active, self.case = estimator, case
+        if self._chosen:
+            self.switches += 1
+            self.last_switch = f'{stamp:.3f}: {reason} -> input case {case}'
+            self._log(self.last_switch)
+
+    def _announce(self) -> None:
+        self._chosen = True
+        sensors = ', '.join(sorted(self._presence.available)) or 'none'
+        where = "the input's" if self._given is not None else 'received in the first second'
+        self._log(f'input case {self.case} (sensors besides the IMU {where}: {sensors})')
+
+    def _log(self, line: str) -> None:
+        if self._on_switch is not None:
+            self._on_switch(f'input case auto: {line}')
