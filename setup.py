@@ -34,6 +34,7 @@ setup(
             'imu_adapter_node = ankle_estimator.nodes.imu_adapter_node:main',
             'ankle_train = ankle_estimator.training.train:main',
             'ankle_replay = ankle_estimator.replay.cli:main',
+            'ankle_imu_adapt = ankle_estimator.replay.imu_adapt:main',
             'ankle_eval = ankle_estimator.evaluation.evaluate:main',
             'ankle_demo = ankle_estimator.evaluation.demo:main',
             'ankle_import = ankle_estimator.labdata.cli:main',

@@ -123,6 +123,57 @@ def test_on_the_kuopio_xsens_recording_against_its_motion_capture(tmp_path):
         assert np.nanmean(acc[t < 1.5]) == pytest.approx(c.G, abs=0.15)
 
 
+# ------------------------------------------------------------------------------ bags
+def test_a_bag_of_foot_and_shank_imus_gets_the_contract_imu_and_replays(tmp_path, capsys):
+    """ankle_imu_adapt on a bag with /foot/imu, /shank/imu (no orientations) and /grf: /imu with
+    the hinge's dorsiflexion rate and the vertical specific force at every shank stamp; that bag
+    replays with the default hybrid; bad input is one line with exit code 1."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from ankle_estimator.io.messages import TYPESTORE
+    from ankle_estimator.replay.cli import main as ankle_replay
+    from ankle_estimator.replay.imu_adapt import main as adapt
+    T = TYPESTORE.types
+    _, theta_dot, samples, vertical = hinge_walk(800)
+    start = 1_700_000_000
+    with Writer(tmp_path / 'raw', version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {t: w.add_connection(t, 'sensor_msgs/msg/Imu', typestore=TYPESTORE)
+                 for t in ('/foot/imu', '/shank/imu')}
+        grf = w.add_connection(c.GRF, c.TOPIC_TYPES[c.GRF], typestore=TYPESTORE)
+        for k, pair in enumerate(samples):
+            ns = start * 10**9 + k * 5_000_000
+            header = T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](ns // 10**9, ns % 10**9), '')
+            vec = lambda v: T['geometry_msgs/msg/Vector3'](*map(float, v))   # noqa: E731
+            for topic, s in zip(('/foot/imu', '/shank/imu'), pair):
+                msg = T['sensor_msgs/msg/Imu'](header, T['geometry_msgs/msg/Quaternion'](0.0, 0.0, 0.0, 1.0),
+                                               np.array([-1.0] + [0.0] * 8), vec(s.gyro), np.zeros(9),
+                                               vec(s.acc), np.zeros(9))
+                w.write(conns[topic], ns, TYPESTORE.serialize_cdr(msg, 'sensor_msgs/msg/Imu'))
+            wrench = T['geometry_msgs/msg/WrenchStamped'](
+                T['std_msgs/msg/Header'](header.stamp, c.GRF_FRAME),
+                T['geometry_msgs/msg/Wrench'](vec((0, 0, 400.0 + 300.0 * math.sin(k * 0.03))), vec((0, 0, 0))))
+            w.write(grf, ns, TYPESTORE.serialize_cdr(wrench, c.TOPIC_TYPES[c.GRF]))
+
+    def rpy(m):
+        return [str(x) for x in (math.atan2(m[2, 1], m[2, 2]), -math.asin(m[2, 0]), math.atan2(m[1, 0], m[0, 0]))]
+    args = [str(tmp_path / 'raw'), str(tmp_path / 'adapted'), '--foot-mounting-rpy', *rpy(FOOT_MOUNT),
+            '--shank-mounting-rpy', *rpy(SHANK_MOUNT)]
+    assert adapt(args) == 0
+    assert 'wrote' in capsys.readouterr().out
+    with Reader(tmp_path / 'adapted') as r:
+        imu = [TYPESTORE.deserialize_cdr(raw, conn.msgtype) for conn, _, raw in r.messages()
+               if conn.topic == c.IMU]
+        assert {conn.topic for conn in r.connections} == {'/foot/imu', '/shank/imu', c.GRF, c.IMU}
+    assert len(imu) == len(samples)
+    np.testing.assert_allclose([m.angular_velocity.y for m in imu], theta_dot, atol=1e-6)
+    np.testing.assert_allclose([m.linear_acceleration.z for m in imu[200:]], vertical[200:], atol=1e-3)
+    assert ankle_replay([str(tmp_path / 'adapted'), str(tmp_path / 'est'), '--no-progress']) == 0
+    assert '800 estimates' in capsys.readouterr().out
+    assert adapt(args) == 1 and 'exists already' in capsys.readouterr().err
+    assert adapt([str(tmp_path / 'adapted'), str(tmp_path / 'again')]) == 1
+    assert capsys.readouterr().err.strip().endswith('has /imu already')
+    assert not (tmp_path / 'again').exists()
+
+
 # ------------------------------------------------------------------------------ the node
 @pytest.mark.ros
 def test_the_adapter_node_publishes_the_contract_imu_from_foot_and_shank_imus():
