@@ -112,6 +112,15 @@ class ImuSample:
     orientation: Optional[np.ndarray] = None
 
 
+def sample_from_message(msg) -> ImuSample:
+    """The :class:`ImuSample` of a sensor_msgs/Imu (an rclpy or a rosbags message): its
+    orientation unless REP 145 marks it absent (``orientation_covariance[0] == -1``)."""
+    w, a, q, stamp = msg.angular_velocity, msg.linear_acceleration, msg.orientation, msg.header.stamp
+    orientation = (None if msg.orientation_covariance[0] == -1.0
+                   else rotation_from_quaternion(q.x, q.y, q.z, q.w))
+    return ImuSample(stamp.sec + stamp.nanosec * 1e-9, (w.x, w.y, w.z), (a.x, a.y, a.z), orientation)
+
+
 class ImuAdapter:
     """Contract ``/imu`` values ``(gyro_y, acc_z)`` from a device's IMUs, sample by sample.
 

@@ -18,7 +18,7 @@ import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from ankle_estimator.core.imu_adapter import ImuAdapter, ImuSample, rotation_from_quaternion, rotation_from_rpy
+from ankle_estimator.core.imu_adapter import ImuAdapter, ImuSample, rotation_from_rpy, sample_from_message
 from ankle_estimator.interface import one_line
 from ankle_estimator.nodes.hybrid_node import SENSOR_QOS
 from ankle_estimator.ros.runtime import init_ros, make_executor, spin_until_stopped
@@ -37,15 +37,6 @@ PARAMETERS = {
     'pair_tolerance_s': 0.002,       # foot/encoder stamp this close to the shank's [s] (< half a period)
     'frame_id': 'imu',
 }
-
-
-def imu_sample(msg: Imu) -> ImuSample:
-    """The :class:`ImuSample` of a sensor_msgs/Imu (its orientation unless REP 145 marks it absent)."""
-    w, a, q = msg.angular_velocity, msg.linear_acceleration, msg.orientation
-    orientation = (None if msg.orientation_covariance[0] == -1.0
-                   else rotation_from_quaternion(q.x, q.y, q.z, q.w))
-    return ImuSample(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
-                     (w.x, w.y, w.z), (a.x, a.y, a.z), orientation)
 
 
 class ImuAdapterNode(Node):
@@ -74,7 +65,7 @@ class ImuAdapterNode(Node):
 
     def _on_foot(self, msg: Imu):
         try:
-            foot = imu_sample(msg)
+            foot = sample_from_message(msg)
         except ValueError:
             self.rejected += 1
             return
@@ -92,11 +83,11 @@ class ImuAdapterNode(Node):
         self._pair()
 
     def _on_vertical(self, msg: Imu):
-        self._vertical = imu_sample(msg)
+        self._vertical = sample_from_message(msg)
 
     def _on_shank(self, msg: Imu):
         try:
-            self._shanks.append((imu_sample(msg), msg.header.stamp))
+            self._shanks.append((sample_from_message(msg), msg.header.stamp))
         except ValueError:
             self.rejected += 1
             return

@@ -21,7 +21,7 @@ import numpy as np
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from ankle_estimator import contract as c
-from ankle_estimator.core.imu_adapter import ImuAdapter, ImuSample, rotation_from_quaternion, rotation_from_rpy
+from ankle_estimator.core.imu_adapter import ImuAdapter, rotation_from_rpy, sample_from_message
 from ankle_estimator.interface import one_line
 from ankle_estimator.io.messages import TYPESTORE
 
@@ -31,13 +31,6 @@ _T = TYPESTORE.types
 
 def _stamp(msg) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-
-
-def _sample(msg) -> ImuSample:
-    w, a, q = msg.angular_velocity, msg.linear_acceleration, msg.orientation
-    orientation = (None if msg.orientation_covariance[0] == -1.0
-                   else rotation_from_quaternion(q.x, q.y, q.z, q.w))
-    return ImuSample(_stamp(msg), (w.x, w.y, w.z), (a.x, a.y, a.z), orientation)
 
 
 def _nearest(stamps: np.ndarray, t: float, tolerance: float) -> int:
@@ -86,7 +79,7 @@ def _write_imu(writer, conn, adapter, series, shank_topic, partner_topic, encode
     vertical_stamps = np.array([_stamp(m) for _, m in verticals])
     written = unpaired = 0
     for log_ns, msg in shanks:
-        shank = _sample(msg)
+        shank = sample_from_message(msg)
         j = _nearest(partner_stamps, shank.stamp, tolerance)
         if j < 0:
             unpaired += 1
@@ -99,14 +92,14 @@ def _write_imu(writer, conn, adapter, series, shank_topic, partner_topic, encode
                 continue
             rate = sign * float(partner.velocity[names.index(joint)])
         else:
-            rate = adapter.ankle_rate(_sample(partner), shank)
+            rate = adapter.ankle_rate(sample_from_message(partner), shank)
         vertical = shank
         if vertical_topic:
             k = int(np.searchsorted(vertical_stamps, shank.stamp, side='right')) - 1
             if k < 0:
                 unpaired += 1
                 continue
-            vertical = _sample(verticals[k][1])
+            vertical = sample_from_message(verticals[k][1])
         imu = _T['sensor_msgs/msg/Imu'](
             header=_T['std_msgs/msg/Header'](msg.header.stamp, c.IMU_FRAME), orientation=_T['geometry_msgs/msg/Quaternion'](0.0, 0.0, 0.0, 1.0),
             orientation_covariance=np.array([-1.0] + [0.0] * 8),
