@@ -19,7 +19,7 @@ hybrid_node:
     sync_tolerance_s: 0.0005   # stamped value up to this much newer than the IMU sample fuses [s]
     emg_tolerance_s: 0.0005    # the same for EMG (no header: stamped by arrival vs the IMU) [s]
     max_wait_s: 0.001          # longest wait for sensors due at an IMU stamp [s]; 0 = never wait
-    max_future_s: 0.5          # stamps further ahead of the clock + the sensor's clock offset are rejected [s]; 0 = no check
+    max_future_s: 0.5          # stamps further ahead of the clock + the IMU stamps' clock offset are rejected [s]; 0 = no check
     time_jump_s: 0.1           # backward stamp step beyond this resets the estimator [s]
     max_gap_s: 1.0             # IMU gap beyond this resets the estimator [s]
     imu_frame_id: imu          # required frame_id ('' = any)

@@ -57,7 +57,7 @@ PARAMETERS = (
     Param('max_wait_s', 0.001, 'longest wait for sensors due at an IMU stamp before estimating '
           'without them [s]; 0 = never wait', minimum=0.0),
     Param('max_future_s', 0.5, 'stamps further ahead of the node clock plus the estimated clock '
-          'offset of their sensor are rejected [s]; 0 = no check', minimum=0.0),
+          'offset of the IMU stamps are rejected [s]; 0 = no check', minimum=0.0),
     Param('time_jump_s', 0.1, 'a backward stamp step larger than this resets the estimator [s]',
           minimum=0.0),
     Param('max_gap_s', 1.0, 'an IMU gap larger than this resets the estimator [s]', positive=True),
