@@ -38,6 +38,7 @@ setup(
             'ankle_replay = ankle_estimator.entry:ankle_replay',
             'ankle_eval = ankle_estimator.entry:ankle_eval',
             'ankle_calibrate = ankle_estimator.entry:ankle_calibrate',
+            'ankle_imu_adapt = ankle_estimator.entry:ankle_imu_adapt',
             'ankle_demo = ankle_estimator.evaluation.demo:main',
             'ankle_import = ankle_estimator.labdata.cli:main',
         ],

@@ -46,6 +46,12 @@ def ankle_replay() -> int:
         return main()
 
 
+def ankle_imu_adapt() -> int:
+    with _quiet_interrupt('ankle_imu_adapt', 130):
+        from ankle_estimator.replay.imu_adapt import main
+        return main()
+
+
 def ankle_eval() -> int:
     with _quiet_interrupt('ankle_eval', 130):
         from ankle_estimator.evaluation.evaluate import main
