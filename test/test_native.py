@@ -271,9 +271,12 @@ def test_epoch_stamps_alternate_between_a_few_dts(walk):
     run_both(*hybrid_pair(), ms)
 
 
-def test_numerical_overflow_reinitializes_both_alike(walk):
+def test_numerical_overflow_reinitializes_both_alike(walk, monkeypatch):
     """A process noise that overflows: the state becomes non-finite and is re-initialized; in
-    the force dropout the covariance is repaired at every step."""
+    the force dropout the covariance is repaired at every step. (The configuration refuses such
+    a q_grf, issue 17; its range is lifted here to reach the numerical guards.)"""
+    from ankle_estimator.core.filters import model
+    monkeypatch.setitem(model.FILTER_RANGES, 'q_grf', (0.0, math.inf))
     health = run_both(*ukf_pair(q_grf=1e307), walk)
     assert health['resets'] > 10 and health['covariance_repairs'] > 10
 

@@ -10,6 +10,7 @@ hybrid_node's /diagnostics and markers, which must keep their period whatever th
 queue holds (rclpy's EventsExecutor delays and skips its timers while it works through a burst
 of messages, issue 17).
 """
+import math
 import threading
 import time
 from typing import Callable, Dict
@@ -37,13 +38,13 @@ class DurationStats:
         """Summaries of the window (``prefix_p50_us``, ``_p99_us``, ``_max_us``, ``_count``) and
         of the whole run (``prefix_total_...``); then start a new window."""
         w = np.minimum(self._window[:self._n], len(self._total) - 1)
-        self._total += np.bincount(w, minlength=len(self._total))
+        window = np.bincount(w)
+        self._total[:len(window)] += window
         self._total_max_us = max(self._total_max_us, self._window_max_us)
-        out = {f'{prefix}_p50_us': _percentile(np.bincount(w), 0.5),
-               f'{prefix}_p99_us': _percentile(np.bincount(w), 0.99),
+        (p50, p99), (total_p50, total_p99) = _percentiles(window), _percentiles(self._total)
+        out = {f'{prefix}_p50_us': p50, f'{prefix}_p99_us': p99,
                f'{prefix}_max_us': self._window_max_us, f'{prefix}_count': self._n,
-               f'{prefix}_total_p50_us': _percentile(self._total, 0.5),
-               f'{prefix}_total_p99_us': _percentile(self._total, 0.99),
+               f'{prefix}_total_p50_us': total_p50, f'{prefix}_total_p99_us': total_p99,
                f'{prefix}_total_max_us': self._total_max_us,
                f'{prefix}_total_count': int(self._total.sum())}
         self._n = 0
@@ -51,12 +52,15 @@ class DurationStats:
         return out
 
 
-def _percentile(counts: np.ndarray, q: float) -> float:
-    """Smallest bin [us] at or below which a fraction ``q`` of the counts lie (NaN if none)."""
-    n = counts.sum()
+def _percentiles(counts: np.ndarray, qs=(0.5, 0.99)) -> tuple:
+    """Per fraction in ``qs``: the smallest bin [us] at or below which that fraction of the
+    counts lie (NaN if there are none). One cumulative sum; integer targets, so that the
+    search does not convert the whole array to floats."""
+    cumulative = np.cumsum(counts)
+    n = int(cumulative[-1]) if len(cumulative) else 0
     if n == 0:
-        return float('nan')
-    return float(np.searchsorted(np.cumsum(counts), q * n))
+        return (float('nan'),) * len(qs)
+    return tuple(float(np.searchsorted(cumulative, math.ceil(q * n))) for q in qs)
 
 
 class PeriodicThread:
