@@ -564,11 +564,13 @@ def test_console_warns_about_a_silent_imu_topic_and_sums_up_at_shutdown():
         while time.monotonic() < end and not any('no imu message' in x for x in lines):
             lines.append(node.stdout.readline())
         node.send_signal(signal.SIGINT)
-        rest, _ = node.communicate(timeout=20)
+        node.wait(timeout=20)
+        rest = node.stdout.read()       # (communicate() would skip what readline buffered)
     finally:
         if node.poll() is None:
             node.kill()
-            node.communicate()
+            node.wait()
+        node.stdout.close()
     out = ''.join(lines) + rest
     assert node.returncode == 0, out
     warning = [x for x in out.splitlines() if 'no imu message' in x]
