@@ -40,27 +40,28 @@ def check_bag_equals_simulation(bag, params: dict, n: int, extra=(), min_fractio
     t0 = int(imu.stamp_ns[0]) - round(trial.stamp[first] * 1e9)
     stamps = t0 + np.round(trial.stamp * 1e9).astype(np.int64)
 
-    def at(recorded, published=None):
+    def at(recorded, published=None, topic=c.IMU):
         """Indices of the simulated samples the topic's recorded stamps are."""
         expected = stamps if published is None else stamps[published]
         assert len(recorded.stamp_ns) >= min_fraction * len(expected)
         index = np.searchsorted(stamps, recorded.stamp_ns)
         assert np.all(index < len(stamps)) and same(stamps[index], recorded.stamp_ns)
-        assert np.all(np.diff(index) > 0)                  # in order, each once
+        twice = recorded.stamp_ns[1:][np.diff(index) <= 0]
+        assert not len(twice), f'{topic}: {len(twice)} stamps recorded out of order or twice ({twice[:3]})'
         assert published is None or published[index].all()
         return index
     i = at(imu)
     assert same(imu['gyro_y'], trial.gyro_y[i]) and same(imu['acc_z'], trial.acc_z[i])
     grf = data.get(c.GRF)
-    i = at(grf, trial.grf_published)
+    i = at(grf, trial.grf_published, c.GRF)
     assert same(grf['force_z'], trial.grf_z[i]) and same(grf['torque_y'], trial.grf_torque_y[i])
     knee, emg = data.get(c.KNEE), data.get(c.EMG)
-    assert same(knee['position'], trial.knee[at(knee)])
-    assert same(emg['data'], trial.emg[at(emg)].astype(np.float32))
+    assert same(knee['position'], trial.knee[at(knee, topic=c.KNEE)])
+    assert same(emg['data'], trial.emg[at(emg, topic=c.EMG)].astype(np.float32))
     truth, gtruth = data.get(c.ANKLE_TRUTH), data.get(c.GRF_TRUTH)
-    i = at(truth)
+    i = at(truth, topic=c.ANKLE_TRUTH)
     assert same(truth['theta'], trial.theta[i]) and same(truth['moment'], trial.ankle_moment[i])
-    assert same(gtruth['force_z'], trial.grf_z_true[at(gtruth)])
+    assert same(gtruth['force_z'], trial.grf_z_true[at(gtruth, topic=c.GRF_TRUTH)])
     assert data.ignored_topics == list(extra)
     return data
 
