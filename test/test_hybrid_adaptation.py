@@ -6,6 +6,7 @@ stays at the UKF's or better; it regains the weight when the LSTM is right again
 early force dropout of a user heavier than the LSTM's prior mass the F_z scale fit makes the
 hybrid's F_z better than the LSTM's and the UKF's; Python and C give the same estimates with
 the adaptation at work. Bounds are about 1.3x the measured values (measured in comments)."""
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -170,3 +171,14 @@ def test_the_angle_r_scale_stops_at_its_bound():
         scales.append(hybrid.adaptation['theta_r_scale'])
         checks.append(hybrid.adaptation['theta_check'])
     assert max(scales) == 3.0 and max(checks) > 5.0
+
+
+def test_a_nan_gyro_reading_does_not_enter_the_angle_check():
+    """A gyro reading the filter refuses (NaN, as a caller without the assembler may pass) is
+    left out of the angle check (its disagreement decays): the adaptation stays finite."""
+    _, ms = _walk(0, 3.0, 6.0, dropouts=())
+    stream = [replace(m, gyro_y=math.nan) if k in range(400, 1000, 37) else m for k, m in enumerate(ms)]
+    hybrid = HybridEstimator()
+    for m in stream:
+        hybrid.step(m)
+        assert all(math.isfinite(v) for v in hybrid.adaptation.values()), (m.stamp, hybrid.adaptation)
