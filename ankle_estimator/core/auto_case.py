@@ -34,9 +34,10 @@ def richest_case(sensors: Iterable[str]) -> str:
     return next(case for case in CASE_ORDER if set(CASE_SENSORS[case]) <= have)
 
 
-def delivered(m: Measurement) -> set:
+def delivered(m: Measurement) -> tuple:
     """The sensors besides the IMU that have a value in ``m``."""
-    return {s for s, names in _FIELDS.items() if getattr(m, names[0]) is not None}
+    return ((('grf',) if m.grf_z is not None else ()) + (('knee',) if m.knee is not None else ())
+            + (('emg',) if m.emg is not None else ()))
 
 
 def for_case(m: Measurement, case: str) -> Measurement:
@@ -61,20 +62,21 @@ class SensorPresence:
         self._run = dict(self._last)
 
     def update(self, m: Measurement) -> set:
-        """Account for ``m``; the available sensors."""
-        t = m.stamp
+        """Account for ``m``; the available sensors (a new set object when they changed)."""
+        t, last, timeouts = m.stamp, self._last, self.timeouts
         for s in delivered(m):
-            if s not in self._last or t - self._last[s] > self.timeouts[s]:
+            if s not in last or t - last[s] > timeouts[s]:
                 self._run[s] = t                  # a new run of values after a silence
-            self._last[s] = t
-        for s, last in self._last.items():
-            silent = t - last
-            if s in self.available and silent > self.timeouts[s] + self.switch_after_s:
-                self.available.discard(s)
-            elif (s not in self.available and silent <= self.timeouts[s]
-                  and t - self._run[s] >= self.switch_after_s):
-                self.available.add(s)
-        return self.available
+            last[s] = t
+        available = self.available
+        for s, seen in last.items():
+            silent = t - seen
+            if s in available:
+                if silent > timeouts[s] + self.switch_after_s:
+                    self.available = available = available - {s}
+            elif silent <= timeouts[s] and t - self._run[s] >= self.switch_after_s:
+                self.available = available = available | {s}
+        return available
 
 
 class AutoCaseEstimator:
@@ -127,15 +129,16 @@ class AutoCaseEstimator:
             self._start = t
             self._presence.start(self._given if self._given is not None
                                  else self._presence.available, t)
-        before = set(self._presence.available)
+        before = self._presence.available             # replaced, not changed, by update
         if self._given is None and not self._chosen and t - self._start < STARTUP_S:
-            self._seen |= delivered(m)             # start-up: the sensors of the first second
+            self._seen.update(delivered(m))        # start-up: the sensors of the first second
             self._presence.start(self._seen, t)
             target = richest_case(self._seen)
         else:
             if not self._chosen:
                 self._announce()
-            target = richest_case(self._presence.update(m))
+            now = self._presence.update(m)
+            target = self.case if now is before else richest_case(now)
         if target != self.case:
             now = self._presence.available
             self._switch(target, t, ', '.join([f'{s} lost' for s in sorted(before - now)]
