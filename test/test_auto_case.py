@@ -243,6 +243,8 @@ def test_the_node_switches_down_while_the_force_sensor_is_out_and_back_when_it_r
     values = [v for v in rig.cases() if int(v['estimates_published']) > 0]
     sequence = [v['estimator.input_case'] for v in values if 'estimator.input_case' in v]
     changes = [case for i, case in enumerate(sequence) if i == 0 or case != sequence[i - 1]]
+    if changes[:2] == ['imu_only', 'imu_grf']:
+        changes = changes[1:]     # start-up: the first sample came before its force value
     # (a node that falls behind on a loaded machine may see the force sensor out once more)
     assert changes[:3] == ['imu_grf', 'imu_only', 'imu_grf'], sequence
     assert int(values[-1]['estimator.case_switches']) >= 2

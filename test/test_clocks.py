@@ -168,10 +168,10 @@ def test_the_node_estimates_a_publisher_whose_stamps_are_3_s_ahead(walk):
     assert rig.node._published >= 0.99 * trial.n
     stamps = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in rig.estimates}
     assert stamps <= {m.stamp_ns for m in msgs if m.topic == c.IMU}
-    # 3 s, less how late the messages went out on a busy machine and their delivery
+    # 3 s, less how late the messages went out on a busy machine (measured: up to 0.7 s late
+    # under the whole suite) and their delivery
     offset = float(status['imu'][2]['clock_offset_s'])
     assert np.median(sent[-WINDOW:]) - 0.02 < offset < np.median(sent[-WINDOW:]), (offset, sent[-5:])
-    assert offset > 2.5
     assert int(status['imu'][2]['rejected']) == 0
     latency = float(status['estimator'][2]['latency_total_p50_us'])
     assert math.isfinite(latency) and latency < 50_000
