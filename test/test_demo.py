@@ -3,9 +3,7 @@ terms, the 95 % coverage), its plot and what it says about its subject (issue 16
 import struct
 
 import numpy as np
-import pytest
 
-from ankle_estimator.core import metrics
 from ankle_estimator.core.lstm.io import default_model_path, load_model
 from ankle_estimator.evaluation import demo
 from ankle_estimator.io.bags import write_trial_bag

@@ -39,7 +39,6 @@ person: dataset and subject of a sidecar, cohort seed and index of a simulated b
 same subject number but another or an unrecorded person stops the evaluation with one line).
 """
 import argparse
-import json
 import math
 import os
 import shlex
