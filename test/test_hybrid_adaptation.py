@@ -135,11 +135,12 @@ def test_native_equals_python_with_the_adaptation_at_work():
         assert native.adaptation[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
 
 
-def test_on_a_subject_the_lstm_fits_nothing_changes():
+@pytest.mark.parametrize('backend', ['native', 'python'])
+def test_on_a_subject_the_lstm_fits_nothing_changes(backend):
     """A validation subject: the angle check stays below 1 and the dropout comes after the body
     mass has converged, so the hybrid is the one without the adaptation, to the last bit."""
     _, ms = _walk(1, 3.0, 10.0, dropouts=((7.0, 8.0),))
-    on, off = make_estimator('hybrid'), make_estimator('hybrid', **OFF)
+    on, off = make_estimator('hybrid', backend=backend), make_estimator('hybrid', backend=backend, **OFF)
     checks = []
     for m in ms:
         a, b = on.step(m), off.step(m)
@@ -182,3 +183,4 @@ def test_a_nan_gyro_reading_does_not_enter_the_angle_check():
     for m in stream:
         hybrid.step(m)
         assert all(math.isfinite(v) for v in hybrid.adaptation.values()), (m.stamp, hybrid.adaptation)
+
