@@ -160,8 +160,13 @@ def second_half_fz(out, trial) -> float:
 def replays(walk, tmp_path_factory):
     tmp = tmp_path_factory.mktemp('auto')
     msgs = imu_grf_messages(walk)
-    return {case: replayed(tmp, msgs, case, **({} if case == 'auto' else {'input_case': case}))
-            for case in ('auto', 'IV', 'imu_only')}
+    # auto switching down 0.5 s into the outage (the default waits 30 s: a 5 s outage stays in
+    # imu_grf), so that the switch and the IMU-only path are what is tested
+    params = tmp / 'switch.yaml'
+    params.write_text('hybrid_node:\n  ros__parameters:\n    case_switch_s: 0.5\n')
+    runs = {'auto': {'params_file': str(params)}, 'auto_default': {},
+            'IV': {'input_case': 'IV'}, 'imu_only': {'input_case': 'imu_only'}}
+    return {case: replayed(tmp, msgs, case, **kwargs) for case, kwargs in runs.items()}
 
 
 def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, replays):
@@ -182,6 +187,15 @@ def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, 
     assert auto['status']['estimator'][2]['case_switches'] == '2'
     errors = {case: second_half_fz(out, walk) for case, out in replays.items()}
     assert errors['auto'] <= errors['imu_only'], errors
+
+
+def test_by_default_a_5_s_outage_stays_in_the_richer_case_and_beats_switching(walk, replays):
+    """The default case_switch_s (30 s) leaves a 5 s force-sensor outage to imu_grf's LSTM: no
+    switch, and F_z in the second half at most the switching run's (measured 2.37 vs 3.35 %)."""
+    default = replays['auto_default']
+    assert len(default['case_log']) == 1 and 'input case imu_grf' in default['case_log'][0]
+    errors = {case: second_half_fz(replays[case], walk) for case in ('auto_default', 'auto')}
+    assert errors['auto_default'] <= errors['auto'], errors
 
 
 def test_an_explicit_input_case_pins_it(replays):
@@ -210,7 +224,8 @@ def test_the_node_switches_down_while_the_force_sensor_is_out_and_back_when_it_r
     class Rig(NodeRig):
         def __init__(self):
             super().__init__(63, 'device', 1000, None, {'diagnostics_period_s': 0.25,
-                                                        'publish_markers': False})
+                                                        'publish_markers': False,
+                                                        'case_switch_s': 0.5})
             self.pub = {c.IMU: self.io.create_publisher(Imu, 'imu', SENSOR_QOS),
                         c.GRF: self.io.create_publisher(WrenchStamped, 'grf', SENSOR_QOS)}
             assert self.spin_until(lambda: self.io.count_subscribers('grf') > 0, 10.0)

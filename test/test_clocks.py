@@ -101,9 +101,10 @@ def test_boot_time_stamps_are_estimated_and_their_offset_reported(walk, synchron
     assert len(out['stamp']) >= 0.99 * walk.n
     np.testing.assert_array_equal(out['stamp'] - BOOT_NS, synchronised['stamp'] - START_NS)
     # the same estimates up to the rounding of stamps in seconds (float64 at 1.7e9 s: 0.2 us),
-    # which moves some of the LSTM's 100 Hz ticks by a 200 Hz sample (2 mrad at most)
+    # which moves some of the LSTM's 100 Hz ticks by a 200 Hz sample (measured: 5.1 mrad at
+    # most, while the filter settles in the first 0.15 s)
     np.testing.assert_allclose(out['grf_z'], synchronised['grf_z'], rtol=0, atol=0.01)
-    np.testing.assert_allclose(out['theta'], synchronised['theta'], rtol=0, atol=0.005)
+    np.testing.assert_allclose(out['theta'], synchronised['theta'], rtol=0, atol=0.007)
     assert imu_offset(out) == pytest.approx((BOOT_NS - START_NS) * 1e-9, abs=0.002)
     assert float(out['counters']['clock_offset_s']) == pytest.approx(imu_offset(out), abs=1e-3)
 

@@ -35,6 +35,7 @@ from ankle_estimator.interface import Estimate
 from ankle_estimator.io.bags import BagWarning, read_sensor_bag
 from ankle_estimator.io.messages import TYPESTORE
 from ankle_estimator.nodes.params import ConfigError, PARAMETERS, load_node_config
+from ankle_estimator.nodes.node_estimator import node_estimator
 from ankle_estimator.nodes.ros_yaml import load_ros_yaml
 from ankle_estimator.replay.pipeline import (ReplayError, calibration_from_bag, node_config,
                                              replay_bagdata)
@@ -96,7 +97,7 @@ def test_non_finite_or_absurd_settings_are_refused_naming_them(values, name):
     for estimator in ('ukf', 'hybrid'):
         config = load_node_config({'estimator': estimator, **values})
         with pytest.raises(ValueError, match=name) as err:
-            make_estimator(**config.estimator_kwargs())
+            node_estimator(config)
         assert '\n' not in str(err.value)
 
 

@@ -4,8 +4,14 @@ sensor it needs is lost, and back when it returns (no ROS; hybrid_node and repla
 The sensors present are given (replay: the topics the bag has) or are those that delivered a
 value in the first :data:`STARTUP_S` of stamps (the node; meanwhile the richest case of the
 sensors seen so far runs). After that a sensor is *lost* once it has been silent for its timeout
-plus ``switch_after_s``, and *back* once it has delivered for ``switch_after_s`` without timing
+plus ``switch_after_s``, and *back* once it has delivered for :data:`BACK_AFTER_S` without timing
 out; the case is always the richest of :data:`CASE_ORDER` whose sensors are not lost.
+
+A sensor that is out for a while is better left to the richer case's LSTM, which is trained with
+force-sensor dropouts and carries F_z through them: on walks of people no model saw, a 30 s
+force-sensor outage gave F_z 2.1 % (normalized RMSE) staying in imu_grf, 2.7 % switching to
+imu_only after 0.5 s (docs/hybrid_node.md). hybrid_node's default ``case_switch_s`` is therefore
+long (30 s): the smaller case takes over when a sensor is gone, not while it drops out.
 
 A switch builds the estimator of the new case (with the body mass the previous one was using,
 so that an IMU-only estimator does not fall back to the prior) and warms it up on the
@@ -25,6 +31,7 @@ AUTO = 'auto'
 CASE_ORDER = ('IV', 'I', 'III', 'II', 'imu_grf', 'imu_only')
 STARTUP_S = 1.0     # [s] of stamps whose sensors choose the first case (the node)
 HISTORY_S = 5.0     # [s] of measurements a new case's estimator is warmed up on
+BACK_AFTER_S = 0.5  # [s] a lost sensor delivers without timing out before it counts again
 _FIELDS = {'grf': ('grf_z', 'grf_x', 'grf_torque_y'), 'knee': ('knee',), 'emg': ('emg',)}
 
 
@@ -74,7 +81,7 @@ class SensorPresence:
             if s in available:
                 if silent > timeouts[s] + self.switch_after_s:
                     self.available = available = available - {s}
-            elif silent <= timeouts[s] and t - self._run[s] >= self.switch_after_s:
+            elif silent <= timeouts[s] and t - self._run[s] >= BACK_AFTER_S:
                 self.available = available = available | {s}
         return available
 

@@ -186,6 +186,7 @@ class NodePipeline:
             done += 1
             if progress is not None and done % _PROGRESS_EVERY == 0:
                 progress.update(_PROGRESS_EVERY)
+        self._last_diagnostics(logs[-1] if logs else None)
         if progress is not None:
             progress.update(done - progress.n)
 
