@@ -6,8 +6,8 @@ middle half of a 10 s walk; F_z normalized RMSE [%] in the second half, per inpu
 Walks of the evaluation cohort (``make_cohort(seed=1000)``, people no model was trained on),
 200 Hz, written as bags (IMU and force sensor only, ground truth aside) and replayed exactly as
 ``ankle_replay`` does with the default hybrid: input case IV (the default before ``auto``),
-``auto`` (the default now: ``case_switch_s`` 30 s), ``auto`` switching down 0.5 s into the
-outage (``case_switch_s`` 0.5), and the IMU-only and IMU + GRF cases pinned. Also the error with the
+``auto`` (the default now: ``case_switch_s`` 30 s), ``auto`` switching down ``--switch-s``
+into the outage (``case_switch_s``, default 0.5 s), and the IMU-only and IMU + GRF cases pinned. Also the error with the
 force sensor working throughout (``auto``), the issue's "all sensors" reference.
 """
 import argparse
@@ -24,8 +24,7 @@ from ankle_estimator.replay.pipeline import build_estimator, bag_sensors, node_c
 from ankle_sim.cohort import make_cohort
 from ankle_sim.simulate import simulate_trial
 
-CASES = ('IV', 'auto', 'auto, switch 0.5 s', 'imu_only', 'imu_grf')
-SWITCH_FAST = {'case_switch_s': 0.5}
+CASES = ('IV', 'auto', 'auto, switch', 'imu_only', 'imu_grf')
 
 
 def device_trial(trial, outage):
@@ -36,11 +35,12 @@ def device_trial(trial, outage):
                                knee_published=none, emg_published=none)
 
 
-def second_half_fz(bag_path, trial, case: str) -> float:
+def second_half_fz(bag_path, trial, case: str, switch_s: float) -> float:
     bag = read_input(bag_path)
     auto = case.startswith('auto')
     config = node_config(input_case=None if auto else case,
-                         parameters=SWITCH_FAST if case != 'auto' and auto else None)
+                         parameters={'case_switch_s': switch_s} if case != 'auto' and auto
+                         else None)
     est = build_estimator(config, sensors=bag_sensors(bag))
     result = replay_bagdata(bag, est, config)
     k = np.round((bag.imu.stamp_ns[result.imu_index] - DEFAULT_START_NS) * 1e-9
@@ -54,6 +54,8 @@ def main(argv=None) -> None:
     p.add_argument('--speeds', type=float, nargs='+', default=[2.0, 3.0, 4.0])
     p.add_argument('--duration', type=float, default=10.0,
                    help='walk [s]; the force sensor is out for its middle half')
+    p.add_argument('--switch-s', type=float, default=0.5,
+                   help="case_switch_s of the 'auto, switch' row [s] (default 0.5)")
     args = p.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -67,7 +69,7 @@ def main(argv=None) -> None:
                                 ('working', device_trial(trial, (0, 0)))):
                     path = write_trial_bag(Path(tmp) / f's{s}_{v}_{name}', t, truth=False)
                     for case in (CASES if name == 'outage' else ('auto',)):
-                        row[f'{case} {name}'] = second_half_fz(path, t, case)
+                        row[f'{case} {name}'] = second_half_fz(path, t, case, args.switch_s)
                 rows.append(row)
                 print(f'subject {s}, {v:g} km/h: ' + ', '.join(f'{k} {x:.2f}' for k, x in row.items()),
                       flush=True)

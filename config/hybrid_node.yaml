@@ -14,7 +14,7 @@ hybrid_node:
     grf_timeout_s: 0.05        # a silent sensor is left out after this [s] ...
     knee_timeout_s: 0.1
     emg_timeout_s: 0.1
-    case_switch_s: 30.0        # auto: timed out this much longer -> smaller case (back after 0.5 s of values) [s]
+    case_switch_s: 5.0         # auto: timed out this much longer -> smaller case (back after 0.5 s of values) [s]
     hold_sensors: ''           # e.g. 'emg': reuse its last value until the timeout
     sync_tolerance_s: 0.0005   # stamped value up to this much newer than the IMU sample fuses [s]
     emg_tolerance_s: 0.0005    # the same for EMG (no header: stamped by arrival vs the IMU) [s]

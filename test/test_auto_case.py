@@ -160,7 +160,7 @@ def second_half_fz(out, trial) -> float:
 def replays(walk, tmp_path_factory):
     tmp = tmp_path_factory.mktemp('auto')
     msgs = imu_grf_messages(walk)
-    # auto switching down 0.5 s into the outage (the default waits 30 s: a 5 s outage stays in
+    # auto switching down 0.5 s into the outage (the default waits 5 s: a 5 s outage stays in
     # imu_grf), so that the switch and the IMU-only path are what is tested
     params = tmp / 'switch.yaml'
     params.write_text('hybrid_node:\n  ros__parameters:\n    case_switch_s: 0.5\n')
@@ -190,7 +190,7 @@ def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, 
 
 
 def test_by_default_a_5_s_outage_stays_in_the_richer_case_and_beats_switching(walk, replays):
-    """The default case_switch_s (30 s) leaves a 5 s force-sensor outage to imu_grf's LSTM: no
+    """The default case_switch_s (5 s) leaves a 5 s force-sensor outage to imu_grf's LSTM: no
     switch, and F_z in the second half at most the switching run's (measured 2.53 vs 3.36 %)."""
     default = replays['auto_default']
     assert len(default['case_log']) == 1 and 'input case imu_grf' in default['case_log'][0]

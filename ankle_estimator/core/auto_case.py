@@ -7,11 +7,12 @@ sensors seen so far runs). After that a sensor is *lost* once it has been silent
 plus ``switch_after_s``, and *back* once it has delivered for :data:`BACK_AFTER_S` without timing
 out; the case is always the richest of :data:`CASE_ORDER` whose sensors are not lost.
 
-A sensor that is out for a while is better left to the richer case's LSTM, which is trained with
-force-sensor dropouts and carries F_z through them: on walks of people no model saw, a 30 s
-force-sensor outage gave F_z 2.1 % (normalized RMSE) staying in imu_grf, 2.7 % switching to
-imu_only after 0.5 s (docs/hybrid_node.md). hybrid_node's default ``case_switch_s`` is therefore
-long (30 s): the smaller case takes over when a sensor is gone, not while it drops out.
+A sensor that drops out for a few seconds is better left to the richer case's LSTM, which is
+trained with force-sensor dropouts and carries F_z through them: on walks of people no model saw
+(bench/auto_case_outage.py, docs/hybrid_node.md), through a 5 s force-sensor outage F_z was
+2.07 % (normalized RMSE) staying in imu_grf and 2.69 % switching to imu_only after 0.5 s; through
+a 20 s outage 1.86 % staying and 1.75 % switching after 0.5 s or 5 s. hybrid_node's default
+``case_switch_s`` is therefore 5 s.
 
 A switch builds the estimator of the new case (with the body mass the previous one was using,
 so that an IMU-only estimator does not fall back to the prior) and warms it up on the

@@ -57,7 +57,7 @@ PARAMETERS = (
           maximum=60.0),
     Param('emg_timeout_s', 0.1, 'EMG left out after this silence [s]', positive=True,
           maximum=60.0),
-    Param('case_switch_s', 30.0, 'input_case auto: a sensor timed out this much longer than its '
+    Param('case_switch_s', 5.0, 'input_case auto: a sensor timed out this much longer than its '
           'timeout switches to a smaller case (it switches back once the sensor has delivered '
           'for 0.5 s) [s]; shorter outages are left to the richer case, whose LSTM carries them',
           positive=True, maximum=86400.0),
@@ -121,7 +121,7 @@ class NodeConfig:
     diagnostics_period_s: float
     executor: str
     estimator_params: Dict[str, Any]
-    case_switch_s: float = 30.0    # input_case auto (see the parameter)
+    case_switch_s: float = 5.0     # input_case auto (see the parameter)
 
     def estimator_kwargs(self) -> Dict[str, Any]:
         """Arguments of :func:`ankle_estimator.core.factory.make_estimator` for this configuration."""
