@@ -2,13 +2,13 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ankle_sim.trials: '[{"task": "run", "speed_kmh": 9.0, "subject_id": 0, "body_mass_kg":
-      67.8, "height_m": 1.67, "seed": 3742815890, "rate_hz": 200.0, "n": 2400, "start_ns":
-      1700000000000000000, "noise_std": {"gyro": 0.025, "acc": 0.08, "force": 3.5,
-      "torque": 0.3, "knee": 0.007, "emg": 0.02, "gyro_bias_std": 0.01}, "faults":
-      {"dropout_windows": [], "stuck": [], "saturate_n": null, "nan_rate": 0.0, "jitter_s":
-      0.0, "nan_fields": ["gyro_y", "acc_z", "grf_z", "grf_x", "grf_torque_y", "knee",
-      "emg"], "gyro_bias": -0.010512078717118916}}]'
+    ankle_sim.trials: '[{"task": "run", "speed_kmh": 9.0, "subject_id": 0, "cohort_seed":
+      0, "body_mass_kg": 67.8, "height_m": 1.67, "seed": 3742815890, "rate_hz": 200.0,
+      "n": 2400, "start_ns": 1700000000000000000, "noise_std": {"gyro": 0.025, "acc":
+      0.08, "force": 3.5, "torque": 0.3, "knee": 0.007, "emg": 0.02, "gyro_bias_std":
+      0.01}, "faults": {"dropout_windows": [], "stuck": [], "saturate_n": null, "nan_rate":
+      0.0, "jitter_s": 0.0, "nan_fields": ["gyro_y", "acc_z", "grf_z", "grf_x", "grf_torque_y",
+      "knee", "emg"], "gyro_bias": -0.010512078717118916}}]'
   duration:
     nanoseconds: 11995000000
   files:
