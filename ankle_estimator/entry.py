@@ -3,62 +3,27 @@ Ctrl-C while the tool is still starting (importing rclpy, numpy, torch: the firs
 before the tool's own handling of SIGINT is in place) ends it with one line instead of a
 KeyboardInterrupt traceback, with the tool's exit code for SIGINT (0 for the nodes, which exit
 0 on SIGINT; 130 for the others)."""
+import importlib
 import sys
-from contextlib import contextmanager
 
 
-@contextmanager
-def _quiet_interrupt(prog: str, code: int):
-    try:
-        yield
-    except KeyboardInterrupt:
-        print(f'{prog}: interrupted', file=sys.stderr)
-        raise SystemExit(code) from None
+def _entry(prog: str, module: str, interrupted_code: int):
+    """The entry point of tool ``prog``: import ``module`` and return its ``main()``."""
+    def run() -> int:
+        try:
+            return importlib.import_module(module).main()
+        except KeyboardInterrupt:
+            print(f'{prog}: interrupted', file=sys.stderr)
+            raise SystemExit(interrupted_code) from None
+    run.__name__ = prog
+    return run
 
 
-def hybrid_node() -> int:
-    with _quiet_interrupt('hybrid_node', 0):
-        from ankle_estimator.nodes.hybrid_node import main
-        return main()
-
-
-def sim_node() -> int:
-    with _quiet_interrupt('sim_node', 0):
-        from ankle_sim.sim_node import main
-        return main()
-
-
-def imu_adapter_node() -> int:
-    with _quiet_interrupt('imu_adapter_node', 0):
-        from ankle_estimator.nodes.imu_adapter_node import main
-        return main()
-
-
-def ankle_record() -> int:
-    with _quiet_interrupt('ankle_record', 130):
-        from ankle_estimator.nodes.record import main
-        return main()
-
-
-def ankle_replay() -> int:
-    with _quiet_interrupt('ankle_replay', 130):
-        from ankle_estimator.replay.cli import main
-        return main()
-
-
-def ankle_imu_adapt() -> int:
-    with _quiet_interrupt('ankle_imu_adapt', 130):
-        from ankle_estimator.replay.imu_adapt import main
-        return main()
-
-
-def ankle_eval() -> int:
-    with _quiet_interrupt('ankle_eval', 130):
-        from ankle_estimator.evaluation.evaluate import main
-        return main()
-
-
-def ankle_calibrate() -> int:
-    with _quiet_interrupt('ankle_calibrate', 130):
-        from ankle_estimator.replay.calibrate import main
-        return main()
+hybrid_node = _entry('hybrid_node', 'ankle_estimator.nodes.hybrid_node', 0)
+sim_node = _entry('sim_node', 'ankle_sim.sim_node', 0)
+imu_adapter_node = _entry('imu_adapter_node', 'ankle_estimator.nodes.imu_adapter_node', 0)
+ankle_record = _entry('ankle_record', 'ankle_estimator.nodes.record', 130)
+ankle_replay = _entry('ankle_replay', 'ankle_estimator.replay.cli', 130)
+ankle_imu_adapt = _entry('ankle_imu_adapt', 'ankle_estimator.replay.imu_adapt', 130)
+ankle_eval = _entry('ankle_eval', 'ankle_estimator.evaluation.evaluate', 130)
+ankle_calibrate = _entry('ankle_calibrate', 'ankle_estimator.replay.calibrate', 130)
