@@ -22,7 +22,7 @@ and without it beside the ukf and the lstm.
    the UKF (angle) and at most the LSTM and the UKF (F_z in dropout).
 
     .venv/bin/python bench/hybrid_adaptation.py [sim] [mismatch] [real] [--real-dir DIR]
-        [--sensor-noise SEED|none] [--dropout second-half|middle-half]
+        [--sensor-noise SEED|none] [--dropout second-half|middle-half] [--score-from S]
 """
 import argparse
 import collections
@@ -160,9 +160,10 @@ def _in_spans(t, spans):
     return mask
 
 
-def load_real(path: str, sensor_noise=1, dropout: str = 'second-half') -> dict:
+def load_real(path: str, sensor_noise=1, dropout: str = 'second-half', score_from_s: float = 0.3) -> dict:
     """A bag written by ankle_import and its sidecar: measurements with the sensor noise
-    (``sensor_noise``: its seed, None for none) and the dropout, the truth, the masks."""
+    (``sensor_noise``: its seed, None for none) and the dropout, the truth, the masks (the angle
+    scored from ``score_from_s`` after the first sample)."""
     from ankle_estimator.evaluation.evaluate import with_sensor_noise
     from ankle_estimator.io.bags import align_to_imu, iter_measurements, read_sensor_bag
     with open(path + '.json') as f:
@@ -187,7 +188,7 @@ def load_real(path: str, sensor_noise=1, dropout: str = 'second-half') -> dict:
           for m, d in zip(iter_measurements(bag), drop)]
     return {'name': os.path.basename(path), 'dataset': side.get('dataset', '?'), 'ms': ms,
             'case': 'IV' if a.present[c.EMG].any() else 'III', 'theta': a.values['theta'],
-            'grf': a.values['grf_z_true'], 'theta_mask': theta_ok & (t > 0.3), 'drop_mask': drop & grf_ok}
+            'grf': a.values['grf_z_true'], 'theta_mask': theta_ok & (t > score_from_s), 'drop_mask': drop & grf_ok}
 
 
 def score_real(estimator, trial) -> tuple:
@@ -200,7 +201,7 @@ def score_real(estimator, trial) -> tuple:
             metrics.nrmse_pct(trial['grf'], grf, trial['drop_mask']) if trial['drop_mask'].any() else np.nan)
 
 
-def real(folder: str, sensor_noise=1, dropout: str = 'second-half'):
+def real(folder: str, sensor_noise=1, dropout: str = 'second-half', score_from_s: float = 0.3):
     paths = sorted(p[:-5] for p in glob.glob(os.path.join(folder, '*.json')) if os.path.isdir(p[:-5]))
     if not paths:
         print(f'\n(no imported bags in {folder}: run ankle_import first)')
@@ -208,13 +209,16 @@ def real(folder: str, sensor_noise=1, dropout: str = 'second-half'):
     by_set = collections.defaultdict(list)
     cache = {}
     for path in paths:
-        trial = load_real(path, sensor_noise, dropout)
+        trial = load_real(path, sensor_noise, dropout, score_from_s)
+        if trial['theta_mask'].sum() < 100:          # under 0.5 s of angle left to score
+            continue
         if trial['case'] not in cache:
             cache[trial['case']] = estimators(trial['case'])
         by_set[trial['dataset']].append((trial['name'], {label: score_real(e, trial)
                                                           for label, e in cache[trial['case']].items()}))
     noise = 'as imported' if sensor_noise is None else f"the simulator's sensor noise (seed {sensor_noise})"
-    print(f'\n### Real recordings ({folder}), {noise}, dropout: {dropout}\n')
+    print(f'\n### Real recordings ({folder}), {noise}, dropout: {dropout}, angle scored from '
+          f'{score_from_s:g} s\n')
     print('| data set (trials) | estimator | θ offset-free | F_z in dropout | θ ≤ UKF '
           '| F_z ≤ LSTM, ≤ UKF |')
     print('|---|---|---|---|---|---|')
@@ -243,13 +247,17 @@ def main():
     parser.add_argument('--real-dir', default='/tmp/real_import_h2', help='folder of imported bags')
     parser.add_argument('--sensor-noise', default='1', help="seed of the sensor noise, or 'none'")
     parser.add_argument('--dropout', default='second-half', choices=['second-half', 'middle-half'])
+    parser.add_argument('--score-from', type=float, default=0.3, metavar='S',
+                        help='score the angle from S s after the first sample (trials with < 0.5 s '
+                             'left are skipped; default 0.3)')
     args = parser.parse_args()
     unknown = set(args.parts) - {'sim', 'mismatch', 'real'}
     if unknown:
         parser.error(f'unknown part(s) {sorted(unknown)}; choose sim, mismatch, real')
     for part in args.parts or ['sim', 'mismatch', 'real']:
         if part == 'real':
-            real(args.real_dir, None if args.sensor_noise == 'none' else int(args.sensor_noise), args.dropout)
+            real(args.real_dir, None if args.sensor_noise == 'none' else int(args.sensor_noise), args.dropout,
+                 args.score_from)
         else:
             {'sim': sim, 'mismatch': mismatch}[part]()
 

@@ -14,7 +14,7 @@ of the trial's true range, mean over trials; walking (Schreiber, Kuopio) and run
 apart. Kuopio is one stride: a check of real IMU signals, not a benchmark.
 
     .venv/bin/python bench/real_data.py [--real ../shared/real-gait] [--work out/real_data]
-        [--sim-mix 0.5] [--minutes 1] [--write-doc docs/real_data.md]
+        [--sim-mix 0.5] [--minutes 1] [--write-doc docs/real_data.md] [--shipped-only]
 """
 import argparse
 import csv
@@ -114,6 +114,21 @@ def per_trial_check(rows: list) -> str:
     return f'hybrid θ offset-free ≤ UKF on {len(pairs) - worse} of {len(pairs)} trials'
 
 
+def per_trial_table(rows: list) -> str:
+    """Markdown: per trial, θ offset-free and F_z in dropout of every estimator."""
+    by = {}
+    for r in rows:
+        by.setdefault(r['bag'], {})[r['estimator']] = r
+    lines = ['| trial | θ offset-free: ' + ' / '.join(ESTIMATORS) + ' | F_z in dropout: '
+             + ' / '.join(ESTIMATORS) + ' |', '|---|---|---|']
+    for bag, v in sorted(by.items()):
+        cells = [' / '.join(f'{float(v[e][m]):.2f}' if e in v and v[e][m] not in ('', 'nan') else '–'
+                            for e in ESTIMATORS)
+                 for m in ('ankle_nrmse_offset_free', 'grf_nrmse_dropout')]
+        lines.append(f'| {Path(bag).name} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--real', default=str(ROOT.parent / 'shared' / 'real-gait'))
@@ -121,12 +136,19 @@ def main():
     p.add_argument('--sim-mix', type=float, default=0.5)
     p.add_argument('--minutes', type=float, default=1.0, help='fine-tuning limit per fold [min]')
     p.add_argument('--write-doc', metavar='MD', help='replace the results block of this file')
+    p.add_argument('--shipped-only', action='store_true',
+                   help='(a) only, with the per-trial angles and F_z (~1 min; no fine-tuning)')
     args = p.parse_args()
     work = Path(args.work)
     start = time.monotonic()
     bags_dir = import_bags(Path(args.real), work / 'bags')
     from ankle_estimator.io.bags import find_bags
     shipped = evaluate(find_bags([bags_dir]), work / 'eval_shipped', ESTIMATORS, ['auto'])
+    if args.shipped_only:
+        print(table(shipped, '(a) shipped simulator-trained models, untouched'))
+        print(per_trial_check(shipped) + '.\n')
+        print(per_trial_table(shipped))
+        return
     ukf = [r for r in shipped if r['estimator'] == 'ukf']
     tuned = ukf + loso(bags_dir, work, args.sim_mix, args.minutes)
     text = '\n'.join([
