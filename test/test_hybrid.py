@@ -227,3 +227,45 @@ def test_in_dropouts_the_f_z_process_noise_is_raised(walk, backend):
     ratio = var[10.0] / var[1.0]
     assert ratio[drop].min() > 1.004                   # measured 1.0052
     np.testing.assert_array_equal(var[10.0][~drop & (trial.t < 8.0)], var[1.0][~drop & (trial.t < 8.0)])
+
+
+@pytest.mark.parametrize('backend', ['python', 'native'])
+def test_calibration_variance_scales_widen_only_what_they_name(walk, backend):
+    """A calibration's variance scales (docs/hybrid.md, "Calibration") multiply the reported
+    variances and nothing else: the estimate is the same, the angle's variance is scaled by
+    theta_var_scale, F_z's by grf_var_scale while the force sensor works and by
+    grf_dropout_var_scale inside dropouts, the cross terms by the square roots' product."""
+    trial, ms = walk
+    drop = ~trial.grf_published
+    runs = {}
+    for name, scales in (('unit', (1.0, 1.0, 1.0)), ('scaled', (4.0, 9.0, 25.0))):
+        cal = Calibration(theta_var_scale=scales[0], grf_var_scale=scales[1], grf_dropout_var_scale=scales[2])
+        est = make_estimator('hybrid', backend=backend, calibration=cal,
+                             calibration_drift_std_rad=0.0)
+        runs[name] = [est.step(m) for m in ms]
+    x = {k: np.array([[e.theta, e.theta_dot, e.grf_z] for e in v]) for k, v in runs.items()}
+    np.testing.assert_allclose(x['scaled'], x['unit'], rtol=0, atol=1e-12)
+    cov = {k: np.array([e.covariance[:3, :3] for e in v]) for k, v in runs.items()}
+    s_on, s_drop = np.sqrt([4.0, 1.0, 9.0]), np.sqrt([4.0, 1.0, 25.0])
+    expected = cov['unit'] * np.where(drop[:, None, None], np.outer(s_drop, s_drop), np.outer(s_on, s_on))
+    np.testing.assert_allclose(cov['scaled'], expected, rtol=1e-9, atol=1e-15)
+    assert drop.sum() > 500 and np.abs(cov['unit'][drop, 0, 2]).max() > 0   # both states, cross terms seen
+
+
+def test_a_repeated_or_implausible_stamp_gap_does_not_break_the_step(walk):
+    """The LSTM pseudo-measurements' inflation divides by the time since the previous sample;
+    a repeated stamp (dt = 0), a stamp that goes back, or one far ahead use the nominal period
+    instead (DT_RANGE_S): the step stays finite, the filter is not reset, and both backends
+    weigh the glitches alike (the C step's division by zero would give an infinite R instead)."""
+    _, ms = walk
+    glitches = [ms[400], ms[400], replace(ms[401], stamp=ms[399].stamp),
+                replace(ms[402], stamp=ms[402].stamp + 3.0)]
+    stream = ms[:400] + glitches + [replace(m, stamp=m.stamp + 3.0) for m in ms[403:800]]
+    out = {}
+    for backend in ('python', 'native'):
+        est = make_estimator('hybrid', backend=backend)
+        out[backend] = np.array([np.r_[e.theta, e.theta_dot, e.grf_z, e.covariance.ravel()]
+                                 for e in map(est.step, stream)])
+        assert np.all(np.isfinite(out[backend]))
+        assert est.health.get('resets', 0) == 0
+    np.testing.assert_allclose(out['native'], out['python'], rtol=1e-9, atol=1e-12)
