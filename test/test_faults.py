@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from ankle_estimator import contract as c
 from ankle_estimator.io.estimate_bag import COVARIANCE_TOPIC, DIAGNOSTICS_TOPIC
-from ankle_estimator.core.lstm.io import MODELS_DIR, default_model_path
+from ankle_estimator.core.lstm.io import default_model_path
 from ankle_estimator.replay.cli import main, replay
 from ankle_sim.cohort import get_subject
 from ankle_sim.simulate import simulate_trial
@@ -32,9 +32,9 @@ from ankle_sim.simulate import simulate_trial
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 T = JAZZY.types
 START_NS = 1_700_000_000 * 10**9
-#: The hybrid's LSTM for input case IV: the shipped default, or the end-to-end tuned one.
-MODEL_IV = (default_model_path('IV') if default_model_path('IV').is_file()
-            else MODELS_DIR / 'hybrid_e2e_caseIV.safetensors')
+#: The lstm estimator's model: the shipped case IV LSTM. The hybrid runs as deployed (no model
+#: given: the shipped two-model default, the LSTM plus the end-to-end F_z model).
+MODEL_IV = default_model_path('IV')
 NAN = math.nan
 
 
@@ -184,7 +184,7 @@ def run_replay(tmp_path: Path, msgs: List[Msg], name: str = 'in', estimator: str
     """Write ``msgs`` as a bag, replay it with ``estimator`` and return :func:`read_output`
     plus ``counters`` (the replay's final counters)."""
     bag = write_bag(tmp_path / name, msgs)
-    model = str(MODEL_IV) if estimator in ('hybrid', 'lstm') else None
+    model = str(MODEL_IV) if estimator == 'lstm' else None
     result = replay(bag, tmp_path / f'{name}_out', estimator=estimator, model=model,
                     progress=False, **kwargs)
     out = read_output(tmp_path / f'{name}_out')
@@ -374,7 +374,7 @@ def test_every_fault_in_one_bag_through_the_cli(walk, tmp_path, capsys):
         lost += n_lost
     bag = write_bag(tmp_path / 'storm', msgs)
     capsys.readouterr()
-    assert main([str(bag), str(tmp_path / 'out'), '--model', str(MODEL_IV), '--no-progress']) == 0
+    assert main([str(bag), str(tmp_path / 'out'), '--no-progress']) == 0
     summary = capsys.readouterr().out
     skipped = sum(m.topic == c.IMU for m in msgs) - (walk.n - lost)    # duplicates included
     assert summary.startswith(f'ankle_replay: wrote {tmp_path / "out"}: {walk.n - lost} estimates, '
@@ -414,7 +414,7 @@ def test_reset_forgets_the_previous_timeline(name, walk):
     from ankle_estimator.core.factory import make_estimator
     from ankle_estimator.core.filters.estimators import measurements_from_trial
     other = measurements_from_trial(simulate_trial(get_subject(3), 'walk', 4.0, 6.0, seed=2))
-    kwargs = {'model_path': str(MODEL_IV)} if name in ('lstm', 'hybrid') else {}
+    kwargs = {'model_path': str(MODEL_IV)} if name == 'lstm' else {}
     used = make_estimator(name, **kwargs)
     for m in measurements_from_trial(walk)[:1000]:
         used.step(m)

@@ -28,7 +28,7 @@ from ankle_estimator.nodes.hybrid_node import SENSOR_QOS  # noqa: E402
 from ankle_sim.cohort import get_subject  # noqa: E402
 from ankle_sim.simulate import simulate_trial  # noqa: E402
 from test_hybrid_node import NodeRig  # noqa: E402
-from test_faults import (HARMLESS, K, MESSAGE_FAULTS, MODEL_IV, NAN, Msg,  # noqa: E402
+from test_faults import (HARMLESS, K, MESSAGE_FAULTS, NAN, Msg,  # noqa: E402
                          PoisonedUKF, drop, trial_messages)
 
 pytestmark = pytest.mark.ros
@@ -73,7 +73,7 @@ class Rig(NodeRig):
     """hybrid_node (hybrid, case IV) and a source/sink node in one process."""
 
     def __init__(self, domain: int, estimator=None, **params):
-        params = dict(estimator='hybrid', model_path=str(MODEL_IV), diagnostics_period_s=0.1,
+        params = dict(estimator='hybrid', diagnostics_period_s=0.1,
                       publish_markers=False, **params)
         super().__init__(domain, 'fault_source', 1000, estimator, params)
         self.pub = {topic: self.io.create_publisher(kind, topic.lstrip('/'), SENSOR_QOS)

@@ -35,9 +35,9 @@ PROPERTY = settings(max_examples=15, deadline=None, derandomize=True,
 
 @pytest.fixture(scope='module')
 def estimators():
-    """One estimator of each kind, reset before every example."""
-    return {name: make_estimator(name, **({'model_path': str(MODEL_IV)}
-                                          if name in ('lstm', 'hybrid') else {}))
+    """One estimator of each kind, reset before every example; the hybrid as deployed (native,
+    the shipped LSTM and end-to-end F_z model)."""
+    return {name: make_estimator(name, **({'model_path': str(MODEL_IV)} if name == 'lstm' else {}))
             for name in ESTIMATORS}
 
 
