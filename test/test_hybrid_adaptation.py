@@ -1,6 +1,7 @@
 """The hybrid's noise adaptation (docs/hybrid.md, "Noise adaptation") on simulated subjects no
-model was trained on (validation cohort, seed 2000, and a subject of seed 3000 whose gait varies
-beyond the simulated cohort's; never the training cohort, seed 0, nor the test set, seed 1000):
+model was trained, tuned or published on (the suite's own cohort, conftest.SUITE_COHORT_SEED, and
+a subject of seed 3000 whose gait varies beyond the simulated cohort's; never the training cohort,
+seed 0, the adaptation's tuning cohort, seed 2000, nor the test set, seed 1000):
 an LSTM whose angle is made wrong loses weight within a stride or two and the hybrid's angle
 stays at the UKF's or better; it regains the weight when the LSTM is right again; inside an
 early force dropout of a user heavier than the LSTM's prior mass the F_z scale fit makes the
@@ -20,14 +21,14 @@ from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
 
+from conftest import SUITE_COHORT_SEED
 from test_native import everything, hybrid_pair, run_both
 
-VALIDATION = 2000          # cohort seed of the validation subjects
 OFF = {'noise_adaptation': False}
 
 
 def _walk(subject, speed, duration, seed=71, dropouts=((11.0, 12.0),), **kwargs):
-    trial = simulate_trial(get_subject(subject, seed=VALIDATION, **kwargs), 'walk', speed, duration, 200.0,
+    trial = simulate_trial(get_subject(subject, seed=SUITE_COHORT_SEED, **kwargs), 'walk', speed, duration, 200.0,
                            seed=seed, faults=Faults(dropout_windows=list(dropouts)))
     return trial, measurements_from_trial(trial)
 
@@ -72,10 +73,10 @@ def test_a_wrong_lstm_angle_loses_weight_and_the_hybrid_stays_at_the_ukf():
             x, scale = _run(estimator, ms)
             errors[label].append(metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm))
             if label == 'on':
-                assert scale[warm].min() > 6.0          # measured 7.7 (subject 1), 8.0 (subject 2)
+                assert scale[warm].min() > 5.0          # measured 6.5 (subject 1), 7.5 (subject 2)
     ukf, off, on = (sum(errors[k]) for k in ('ukf', 'off', 'on'))
-    assert off > 1.15 * ukf        # without the adaptation: measured 1.36 x the UKF's (2.25, 2.64 %)
-    assert on <= 1.05 * ukf        # measured 0.68 x (0.88, 1.59 % against 1.83, 1.78 %)
+    assert off > 1.15 * ukf        # without the adaptation: measured 1.40 x the UKF's (2.35, 2.72 %)
+    assert on <= 0.9 * ukf         # measured 0.69 x (1.08, 1.40 % against 1.83, 1.79 %)
 
 
 def test_the_lstm_regains_its_weight_when_it_agrees_again():
@@ -84,9 +85,9 @@ def test_the_lstm_regains_its_weight_when_it_agrees_again():
     _, scale = _run(_swing_scaled(HybridEstimator(), 4.0, 9.0), ms)
     assert scale[(t > 2.0) & (t < 4.0)].max() == 1.0     # a right LSTM keeps its full weight
     first = t[np.argmax((scale > 2.0) & (t > 4.0))]
-    assert 4.0 < first < 5.0                             # measured 4.06 s: within a stride (~1.1 s)
-    assert scale[(t > 5.5) & (t < 9.0)].min() > 5.0      # measured 6.8
-    assert scale[t > 14.0].max() < 1.5                   # measured 1.18, 5 s after it is right again
+    assert 4.0 < first < 5.0                             # measured 4.33 s: within a stride (~1.1 s)
+    assert scale[(t > 5.5) & (t < 9.0)].min() > 6.0      # measured 8.3
+    assert scale[t > 14.0].max() < 1.5                   # measured 1.01, 5 s after it is right again
 
 
 @pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])
@@ -101,9 +102,9 @@ def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subj
                              ('off', make_estimator('hybrid', **OFF)), ('on', make_estimator('hybrid'))):
         x, _ = _run(estimator, ms)
         err[label] = metrics.nrmse_pct(trial.grf_z_true, x[:, 1], drop)
-    assert err['off'] > 0.85 * err['lstm']       # measured 0.95 (15.9 vs 16.8 %), 0.95 (17.0 vs 17.9 %)
-    assert err['on'] <= 0.87 * err['lstm']       # measured 0.69 (11.6 %), 0.66 (11.7 %)
-    assert err['on'] <= 0.5 * err['ukf']         # measured 0.30 (UKF 38.6 %), 0.30 (39.2 %)
+    assert err['off'] > 0.85 * err['lstm']       # measured 0.94 (17.8 vs 19.0 %), 0.94 (15.4 vs 16.3 %)
+    assert err['on'] <= 0.87 * err['lstm']       # measured 0.71 (13.5 %), 0.66 (10.8 %)
+    assert err['on'] <= 0.42 * err['ukf']        # measured 0.32 (UKF 42.5 %), 0.29 (36.6 %)
 
 
 def _exaggerated_walk():
