@@ -2,16 +2,38 @@
 Ctrl-C while the tool is still starting (importing rclpy, numpy, torch: the first ~0.3 s,
 before the tool's own handling of SIGINT is in place) ends it with one line instead of a
 KeyboardInterrupt traceback, with the tool's exit code for SIGINT (0 for the nodes, which exit
-0 on SIGINT; 130 for the others)."""
+0 on SIGINT; 130 for the others).
+
+While the tool's modules import, a SIGINT is only noted and acted on once the import is done:
+raised inside an extension module's import, a KeyboardInterrupt can come out as an ImportError
+(numpy: "PyCapsule_Import could not import module datetime"), and a library that imports an
+optional dependency under ``except ImportError`` then carries on as if nothing had happened.
+A SIGINT that was ignored when the tool started (a background job, ``nohup``) stays ignored."""
 import importlib
+import signal
 import sys
+
+
+def _import_deferring_sigint(module: str):
+    """Import ``module``; a SIGINT meanwhile raises KeyboardInterrupt after the import."""
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return importlib.import_module(module)
+    received = []
+    signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        tool = importlib.import_module(module)
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if received:
+        raise KeyboardInterrupt
+    return tool
 
 
 def _entry(prog: str, module: str, interrupted_code: int):
     """The entry point of tool ``prog``: import ``module`` and return its ``main()``."""
     def run() -> int:
         try:
-            return importlib.import_module(module).main()
+            return _import_deferring_sigint(module).main()
         except KeyboardInterrupt:
             print(f'{prog}: interrupted', file=sys.stderr)
             raise SystemExit(interrupted_code) from None

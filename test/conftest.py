@@ -13,8 +13,14 @@ docs/lstm.md's example: 7; test_recorded_bags: 4242).
 
 Hypothesis: with ``CI=true`` in the environment the ``ci`` profile runs, derandomized (the same
 examples on every run, so that a red CI run is a code change, not a new draw).
+
+SIGINT: a suite started as a background job of a non-interactive shell (``make test &``,
+``nohup``) inherits SIGINT ignored, and so would every tool the tests start, so the tests of
+Ctrl-C would see it ignored: the suite restores Python's handler, which its children then
+receive as the default disposition.
 """
 import os
+import signal
 
 import pytest
 from hypothesis import settings
@@ -25,6 +31,9 @@ SUITE_COHORT_SEED = 5000
 #: 50-59, 72-79, 80-89, which other test files use)
 FIXTURE_DOMAIN_IDS = tuple(i for i in range(0, 20) if i != 3) + (93, 94, 96, 97, 98, 99)
 _domain_ids = iter(FIXTURE_DOMAIN_IDS)
+
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 settings.register_profile('ci', derandomize=True, database=None, print_blob=True)
 if os.environ.get('CI', '').lower() in ('1', 'true', 'yes'):
