@@ -5,12 +5,19 @@ side asymmetry), so that two subjects differ in shape and not only in scale. ``s
 paper cohort" (its first 13 subjects span exactly the reported ranges); any other seed draws new,
 unseen subjects from the same population, for held-out testing. A subject depends only on
 ``(seed, index)``, never on how many subjects were asked for.
+
+``variation='broad'`` (:data:`VARIATIONS`) gives the same people (anthropometry and all paper
+draws) with the between-subject variation that real adults show (docs/simulator.md, "Broad
+cohort"): independent scales and timing of the angle keypoints, a wider and longer stance, a
+subject-specific vGRF valley, EMG gains that span MVC- and peak-normalised envelopes, and sensor
+gain errors. It is meant for training data; the paper cohort stays the default.
 """
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 PAPER_N = 13
+VARIATIONS = ('paper', 'broad')
 AGE_RANGE = (20, 27)             # [years]
 HEIGHT_RANGE_M = (1.51, 1.83)    # [m]
 MASS_RANGE_KG = (52.0, 83.7)     # [kg]
@@ -43,6 +50,15 @@ class Subject:
     damping_nms: float            # ankle viscous damping b [N m s/rad]
     stiffness_nm: float           # ankle passive stiffness k [N m/rad]
     cohort_seed: int = 0          # the seed of make_cohort it belongs to (with id: who it is)
+    # broad-cohort shape factors (1 / 0 = the paper cohort's shapes)
+    ankle_key_scales: tuple = (1.0, 1.0, 1.0, 1.0)   # loading PF, DF max, push-off PF, swing DF
+    ankle_df_shift: float = 0.0   # shift of the dorsiflexion maximum [fraction of stance]
+    knee_key_scales: tuple = (1.0, 1.0, 1.0, 1.0)    # loading, mid stance, toe-off, swing peak
+    knee_swing_shift: float = 0.0  # shift of the knee's swing peak [fraction of swing]
+    grf_valley_scale: float = 1.0  # mid-stance valley of the walking vGRF
+    gyro_gain: float = 1.0        # joint-rate sensor gain (placement, misalignment, calibration)
+    force_gain: float = 1.0       # load-cell gain (calibration)
+    variation: str = 'paper'      # which cohort variation (VARIATIONS) drew it
 
     @property
     def foot_length_m(self) -> float:
@@ -94,7 +110,36 @@ def _drawn_anthropometry(rng: np.random.Generator) -> tuple[int, float, float]:
     return age, round(height, 3), round(mass, 1)
 
 
-def _make_subject(index: int, seed: int) -> Subject:
+def _broad(subject: Subject, rng: np.random.Generator) -> Subject:
+    """The subject with real-adult between-subject variation (own stream: paper draws kept)."""
+    def n(mean, std, lo, hi):
+        return float(np.clip(rng.normal(mean, std), lo, hi))
+
+    def scales(std, k):
+        return tuple(float(x) for x in np.clip(rng.normal(1.0, std, k), 1 - 2.5 * std, 1 + 2.5 * std))
+
+    return replace(
+        subject, variation='broad',
+        stance_offset=n(0.035, 0.015, -0.005, 0.075),
+        ankle_rom_scale=n(1.0, 0.15, 0.65, 1.35),
+        pushoff_shift=n(0.0, 0.02, -0.045, 0.045),
+        knee_scale=n(1.0, 0.12, 0.7, 1.3),
+        ankle_key_scales=scales(0.3, 4), ankle_df_shift=n(0.0, 0.05, -0.1, 0.1),
+        knee_key_scales=scales(0.15, 4), knee_swing_shift=n(0.0, 0.04, -0.1, 0.1),
+        grf_peak1_scale=n(1.0, 0.07, 0.83, 1.17), grf_peak2_scale=n(1.0, 0.07, 0.83, 1.17),
+        grf_valley_scale=n(1.0, 0.07, 0.83, 1.17),
+        emg_gains=tuple(float(g) for g in np.clip(rng.lognormal(np.log(1.4), 0.4, 4), 0.4, 3.5)),
+        gyro_gain=n(0.98, 0.04, 0.88, 1.08), force_gain=n(1.0, 0.03, 0.92, 1.08))
+
+
+def _make_subject(index: int, seed: int, variation: str = 'paper') -> Subject:
+    if variation not in VARIATIONS:
+        raise ValueError(f"unknown cohort variation {variation!r} (expected one of {', '.join(VARIATIONS)})")
+    subject = _paper_subject(index, seed)
+    return _broad(subject, np.random.default_rng([seed, index, 8])) if variation == 'broad' else subject
+
+
+def _paper_subject(index: int, seed: int) -> Subject:
     rng = np.random.default_rng([seed, index, 7])
     if seed == 0 and index < PAPER_N:
         age, height, mass = _paper_anthropometry(index)
@@ -129,23 +174,25 @@ def _make_subject(index: int, seed: int) -> Subject:
     )
 
 
-def make_cohort(n: int = PAPER_N, seed: int = 0) -> list[Subject]:
-    """``n`` subjects; ``seed=0`` is the paper cohort, other seeds give new subjects."""
+def make_cohort(n: int = PAPER_N, seed: int = 0, variation: str = 'paper') -> list[Subject]:
+    """``n`` subjects; ``seed=0`` is the paper cohort, other seeds give new subjects;
+    ``variation`` one of :data:`VARIATIONS`."""
     if n < 1:
         raise ValueError(f'cohort size must be >= 1, got {n}')
-    return [_make_subject(i, seed) for i in range(n)]
+    return [_make_subject(i, seed, variation) for i in range(n)]
 
 
 def get_subject(index: int, seed: int = 0, mass_kg: float | None = None,
-                height_m: float | None = None) -> Subject:
-    """Subject ``index`` of cohort ``seed``, optionally with mass [kg] / height [m] overridden."""
+                height_m: float | None = None, variation: str = 'paper') -> Subject:
+    """Subject ``index`` of cohort ``seed`` (and ``variation``), optionally with mass [kg] /
+    height [m] overridden."""
     if index < 0:
         raise ValueError(f'subject index must be >= 0, got {index}')
     if mass_kg is not None and not 20.0 <= mass_kg <= 200.0:
         raise ValueError(f'mass_kg must be in [20, 200], got {mass_kg}')
     if height_m is not None and not 1.0 <= height_m <= 2.3:
         raise ValueError(f'height_m must be in [1.0, 2.3], got {height_m}')
-    subject = _make_subject(index, seed)
+    subject = _make_subject(index, seed, variation)
     changes = {}
     if mass_kg is not None:
         changes['mass_kg'] = float(mass_kg)

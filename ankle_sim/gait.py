@@ -172,15 +172,17 @@ def angle_keypoints(task, P):
     s, sh = P['stance'], P['pushoff_shift']
     deg = np.pi / 180.0
     rom, off, ks = P['ankle_rom'], P['ankle_offset'], P['knee_scale']
+    dfs, kss = P['df_shift'], P['knee_swing_shift']
     if task == 'walk':
-        ax = [np.zeros_like(s), 0.12 * s, 0.76 * s + sh, s + 0.035 + sh, s + 0.55 * (1 - s), 0.97 + 0 * s]
+        ax = [np.zeros_like(s), 0.12 * s, (0.76 + dfs) * s + sh, s + 0.035 + sh, s + 0.55 * (1 - s),
+              0.97 + 0 * s]
         ay = [0 * s, -P['ank_load'], P['ank_df'], -P['ank_push'], P['ank_swing'], 0.3 + 0 * s]
-        kx = [np.zeros_like(s), 0.22 * s, 0.66 * s, s + sh, s + 0.3 * (1 - s), 0.96 + 0 * s]
+        kx = [np.zeros_like(s), 0.22 * s, 0.66 * s, s + sh, s + (0.3 + kss) * (1 - s), 0.96 + 0 * s]
         ky = [P['knee_hs'], P['knee_load'], P['knee_mid'], P['knee_to'], P['knee_swing'], P['knee_term']]
     else:
-        ax = [np.zeros_like(s), 0.45 * s + sh, s + 0.04 + sh, s + 0.5 * (1 - s), 0.95 + 0 * s]
+        ax = [np.zeros_like(s), (0.45 + dfs) * s + sh, s + 0.04 + sh, s + 0.5 * (1 - s), 0.95 + 0 * s]
         ay = [P['ank_ic'], P['ank_df'], -P['ank_push'], P['ank_swing'], P['ank_ic'] - 1.0]
-        kx = [np.zeros_like(s), 0.45 * s, s + sh, s + 0.45 * (1 - s), 0.93 + 0 * s]
+        kx = [np.zeros_like(s), 0.45 * s, s + sh, s + (0.45 + kss) * (1 - s), 0.93 + 0 * s]
         ky = [P['knee_ic'], P['knee_load'], P['knee_to'], P['knee_swing'], P['knee_term']]
     ax, kx = np.stack(ax, axis=1), np.stack(kx, axis=1)
     ay = np.stack(ay, axis=1) * deg * rom[:, None] + off[:, None]

@@ -135,6 +135,18 @@ class Simulator:
         P['toe'] = np.full(n, sub.toe_offset_m)
         r = sub.prosthetic_load
         P['share'] = np.full(n, 2 * (r if prosthetic else 1.0) / (1 + r))   # x (BW / 2)
+        if self.task == 'walk':
+            P['grf_valley'] *= sub.grf_valley_scale
+        keys = ('ank_load', 'ank_df', 'ank_push', 'ank_swing') if self.task == 'walk' else \
+            ('ank_ic', 'ank_df', 'ank_push', 'ank_swing')
+        for key, scale in zip(keys, sub.ankle_key_scales):
+            P[key] = P[key] * scale
+        keys = ('knee_load', 'knee_mid', 'knee_to', 'knee_swing') if self.task == 'walk' else \
+            ('knee_ic', 'knee_load', 'knee_to', 'knee_swing')
+        for key, scale in zip(keys, sub.knee_key_scales):
+            P[key] = P[key] * scale
+        P['df_shift'] = np.full(n, sub.ankle_df_shift)
+        P['knee_swing_shift'] = np.full(n, sub.knee_swing_shift)
         P['ankle_rom'] = sub.ankle_rom_scale * rng.normal(1, 0.04, n)
         P['ankle_offset'] = ((sub.ankle_offset_rad if prosthetic else 0.0)
                              + rng.normal(0, np.deg2rad(0.4), n))
@@ -252,9 +264,12 @@ class Simulator:
         while any(leg.covered_until() <= t_end for leg in legs):
             self._extend()
         truth = self._sts_truth(t) if self.task == 'sit_to_stand' else self._gait_truth(t)
-        meas = self.sensors.measure(t, truth)
-        published = np.ones(n, dtype=bool)
         sub = self.subject
+        sensed = dict(truth, theta_dot=sub.gyro_gain * truth['theta_dot'],
+                      grf_z=sub.force_gain * truth['grf_z'], grf_x=sub.force_gain * truth['grf_x'],
+                      grf_torque=sub.force_gain * truth['grf_torque'])
+        meas = self.sensors.measure(t, sensed)
+        published = np.ones(n, dtype=bool)
         return Trial(
             task=self.task, speed_kmh=self.speed_kmh, subject_id=sub.id, body_mass_kg=sub.mass_kg,
             height_m=sub.height_m, cohort_seed=sub.cohort_seed, seed=self.seed, rate_hz=self.rate_hz, t=t, stamp=meas['stamp'],

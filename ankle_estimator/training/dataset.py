@@ -56,14 +56,15 @@ def default_specs(n_subjects: int = 13, quick: bool = False, seed: int = 0) -> l
 
 
 def simulate(specs, rate_hz: float = 100.0, cohort_seed: int = 0, n_subjects: int = None,
-             nan_rate: float = NAN_RATE, progress=None) -> list:
-    """Simulate ``specs`` on ``make_cohort(n_subjects, seed=cohort_seed)``; returns Trials.
+             nan_rate: float = NAN_RATE, progress=None, variation: str = 'paper') -> list:
+    """Simulate ``specs`` on ``make_cohort(n_subjects, seed=cohort_seed, variation=variation)``;
+    returns Trials.
     Faults: the specs' force-sensor dropouts (1 s each) and NaN samples at ``nan_rate``."""
     from ankle_sim.cohort import make_cohort
     from ankle_sim.sensors import Faults
     from ankle_sim.simulate import simulate_trial
     n = n_subjects or (max(s.subject_id for s in specs) + 1)
-    cohort = make_cohort(n, seed=cohort_seed)
+    cohort = make_cohort(n, seed=cohort_seed, variation=variation)
     trials = []
     for spec in specs:
         trials.append(simulate_trial(cohort[spec.subject_id], task=spec.task,

@@ -36,6 +36,7 @@ from ankle_estimator.core.lstm.features import CASES, FeatureMap, Normalization
 from ankle_estimator.core.lstm.io import git_commit, save_model
 from ankle_estimator.core.lstm.model import AnkleLSTM, loss_terms
 from ankle_estimator.core.lstm.spec import OUTPUT_UNITS, OUTPUTS
+from ankle_sim.cohort import VARIATIONS
 
 KL_LAMBDA = 1e-3
 PATIENCE = 10
@@ -265,6 +266,7 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
                       'use': 'force features and F_z / torque outputs are in body weights (m g)'},
         'training': {'data': ds.summary(train_trials),
                      'validation_data': ds.summary([trials[i] for i in val_idx]),
+                     'cohort_variation': getattr(args, 'cohort', 'paper'),
                      'seed': args.seed, 'quick': args.quick, 'git_commit': git_commit(),
                      'init_model': None if init is None else str(init.path),
                      'recorded_bags': getattr(args, 'bag_provenance', None),
@@ -288,19 +290,22 @@ def simulate_default(args, log):
     t0 = time.monotonic()
     with tqdm(total=len(specs), desc='simulating', unit='trial', disable=args.no_progress,
               file=sys.stderr) as bar:
-        trials = ds.simulate(specs, rate_hz=args.rate, progress=bar.update)
+        trials = ds.simulate(specs, rate_hz=args.rate, progress=bar.update,
+                             variation=args.cohort)
     log(f'simulated {len(trials)} trials, {sum(t.n for t in trials)} samples at {args.rate:g} Hz '
         f'in {time.monotonic() - t0:.0f} s')
     return trials
 
 
-def new_subject_trials(n_subjects: int, cohort_seed: int, rate_hz: float):
+def new_subject_trials(n_subjects: int, cohort_seed: int, rate_hz: float,
+                       variation: str = 'paper'):
     """Walks at 1-6 km/h, 20 s, 2 force dropouts, of ``n_subjects`` of cohort ``cohort_seed``
     (seed 0 is the training cohort: 1 = test subjects, 2 = variance-calibration subjects)."""
     specs = [ds.TrialSpec(subject_id=s, task='walk', speed_kmh=v, duration_s=20.0,
                           seed=1000 * s + int(v * 10), dropouts=2)
              for s in range(n_subjects) for v in ds.TEST_SPEEDS_KMH]
-    return ds.simulate(specs, rate_hz=rate_hz, cohort_seed=cohort_seed, nan_rate=0.0) \
+    return ds.simulate(specs, rate_hz=rate_hz, cohort_seed=cohort_seed, nan_rate=0.0,
+                       variation=variation) \
         if specs else []
 
 
@@ -394,7 +399,8 @@ def simulated_mix(real_duration_s: float, args, log) -> list:
             break
         picked.append(specs[k])
         total += specs[k].duration_s
-    trials = ds.simulate(picked, rate_hz=args.rate, n_subjects=args.subjects)
+    trials = ds.simulate(picked, rate_hz=args.rate, n_subjects=args.subjects,
+                         variation=args.cohort)
     for trial in trials:
         trial.subject_id += SIM_SUBJECT_OFFSET
     log(f'mixed in {len(trials)} simulated trials ({total:.0f} s)')
@@ -486,6 +492,9 @@ def parse_args(argv=None):
                    help='loso: hold out only the first N subjects (default all)')
     p.add_argument('--subjects', type=int, default=26,
                    help="training cohort size: the paper's 13 subjects, then more of the same cohort (default 26)")
+    p.add_argument('--cohort', default='paper', choices=list(VARIATIONS),
+                   help="simulated cohort variation (ankle_sim.cohort): paper (default) or broad, "
+                        "the between-subject spread of real adults (docs/simulator.md)")
     p.add_argument('--test-subjects', type=int, default=4,
                    help='subject mode: also test on N new subjects (cohort seed 1; default 4)')
     p.add_argument('--calibration-subjects', type=int, default=3,
@@ -569,8 +578,8 @@ def main(argv=None) -> int:
             _print_usage(args)
             return 0
         trials = simulate_default(args, log)
-        calibration = new_subject_trials(args.calibration_subjects, 2, args.rate)
-        test = new_subject_trials(args.test_subjects, 1, args.rate) \
+        calibration = new_subject_trials(args.calibration_subjects, 2, args.rate, args.cohort)
+        test = new_subject_trials(args.test_subjects, 1, args.rate, args.cohort) \
             if args.validation == 'subject' else []
         for case in (CASES if args.case == 'all' else (args.case,)):
             t0 = time.monotonic()
