@@ -70,7 +70,11 @@ def spread(records, signal: str) -> float:
 
 
 def mean_curve(records, signal: str) -> np.ndarray:
-    return np.nanmean(np.stack([r['curves'][signal] for r in records]), axis=0)
+    """Across-subject mean of ``signal`` per cycle point (NaN where no subject knows it)."""
+    curves = np.stack([r['curves'][signal] for r in records])
+    count = np.isfinite(curves).sum(axis=0)
+    total = np.nansum(curves, axis=0)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def summary(records) -> dict:

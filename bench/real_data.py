@@ -14,7 +14,11 @@ of the trial's true range, mean over trials; walking (Schreiber, Kuopio) and run
 apart. Kuopio is one stride: a check of real IMU signals, not a benchmark.
 
     .venv/bin/python bench/real_data.py [--real ../shared/real-gait] [--work out/real_data]
-        [--sim-mix 0.5] [--minutes 1] [--write-doc docs/real_data.md]
+        [--sim-mix 0.5] [--minutes 1] [--models DIR] [--write-doc docs/real_data.md]
+
+``--models DIR``: candidate models ``DIR/lstm_case<C>.safetensors`` instead of the shipped ones,
+in (a) and as the start of (b); the hybrid then takes its F_z from the same model (no
+end-to-end model), as ``ankle_eval --model`` does.
 """
 import argparse
 import csv
@@ -59,7 +63,21 @@ def sidecar(bag: Path) -> dict:
     return json.loads(bag.with_name(bag.name + '.json').read_text())
 
 
-def loso(bags_dir: Path, work: Path, sim_mix: float, minutes: float) -> list:
+def evaluate_models(bags: list, out: Path, models: Path) -> list:
+    """(a) with the models of ``models``: each bag in its auto case, with that case's model."""
+    from ankle_estimator.evaluation.evaluate import auto_case
+    from ankle_estimator.io.bags import read_sensor_bag
+    by_case = {}
+    for b in bags:
+        by_case.setdefault(auto_case(read_sensor_bag(b, truth=False).topics), []).append(b)
+    rows = []
+    for case, mine in sorted(by_case.items()):
+        rows += evaluate(mine, out / case, ESTIMATORS, [case], models / f'lstm_case{case}.safetensors')
+    return rows
+
+
+def loso(bags_dir: Path, work: Path, sim_mix: float, minutes: float,
+         models: Path = ROOT / 'ankle_estimator/models') -> list:
     """(b): per subject, the LSTM fine-tuned without it; its bags evaluated with that model."""
     from ankle_estimator.evaluation.evaluate import auto_case
     from ankle_estimator.io.bags import find_bags, read_sensor_bag
@@ -71,7 +89,7 @@ def loso(bags_dir: Path, work: Path, sim_mix: float, minutes: float) -> list:
     for case in sorted(set(case_of.values())):
         held = sorted({subject_of[b] for b in bags if case_of[b] == case})
         args = train.parse_args(['--bags', str(bags_dir), '--init',
-                                 str(ROOT / f'ankle_estimator/models/lstm_case{case}.safetensors'),
+                                 str(models / f'lstm_case{case}.safetensors'),
                                  '--validation', 'loso', '--sim-mix', str(sim_mix), '--minutes',
                                  str(minutes), '--out', str(work / 'models'), '--no-progress'])
         data = train.load_bags(args, print)
@@ -120,19 +138,27 @@ def main():
     p.add_argument('--work', default=str(ROOT / 'out' / 'real_data'))
     p.add_argument('--sim-mix', type=float, default=0.5)
     p.add_argument('--minutes', type=float, default=1.0, help='fine-tuning limit per fold [min]')
+    p.add_argument('--models', metavar='DIR',
+                   help='candidate models DIR/lstm_case<C>.safetensors instead of the shipped ones')
     p.add_argument('--write-doc', metavar='MD', help='replace the results block of this file')
     args = p.parse_args()
     work = Path(args.work)
     start = time.monotonic()
     bags_dir = import_bags(Path(args.real), work / 'bags')
     from ankle_estimator.io.bags import find_bags
-    shipped = evaluate(find_bags([bags_dir]), work / 'eval_shipped', ESTIMATORS, ['auto'])
+    if args.models:
+        models = Path(args.models)
+        shipped = evaluate_models(find_bags([bags_dir]), work / 'eval_models', models)
+    else:
+        models = ROOT / 'ankle_estimator/models'
+        shipped = evaluate(find_bags([bags_dir]), work / 'eval_shipped', ESTIMATORS, ['auto'])
     ukf = [r for r in shipped if r['estimator'] == 'ukf']
-    tuned = ukf + loso(bags_dir, work, args.sim_mix, args.minutes)
+    tuned = ukf + loso(bags_dir, work, args.sim_mix, args.minutes, models)
     text = '\n'.join([
         f'Measured by `{"python bench/real_data.py " + shlex.join(sys.argv[1:])}` '
         f'({time.monotonic() - start:.0f} s).', '',
-        table(shipped, '(a) shipped simulator-trained models, untouched'),
+        table(shipped, f'(a) {"the models of " + args.models if args.models else "shipped"} '
+                       'simulator-trained models, untouched'),
         per_trial_check(shipped) + '.', '',
         table(tuned, f'(b) LSTM fine-tuned on the development set, leave one subject out '
                      f'(sim mix {args.sim_mix:g}; the UKF has nothing to train: as in (a))'),
