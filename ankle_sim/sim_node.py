@@ -2,14 +2,19 @@
 
 Samples come from :class:`ankle_sim.simulate.Simulator` a short chunk at a time; every chunk is
 serialized at once (:func:`ankle_estimator.io.messages.trial_rows`) and its messages are published
-as raw CDR bytes, so a tick costs only the publish calls. Sample ``k`` carries the header stamp
-``t0 + stamp_k`` on the node clock (``t0`` = the node clock when publishing starts, ``stamp_k``
-= ``k / rate_hz`` plus the jitter fault) and is published by the first timer tick at or after
-``t0 + k / rate_hz`` (rounded to the nearest tick): no drift. A late tick catches up on the
-samples it missed, at most ``MAX_PER_TICK`` per tick, so that a stall (a busy CPU) never turns
-into a burst that overflows the readers' transport buffers. All topics use sensor-data QoS;
-Fast DDS gets larger shared-memory buffers (:func:`ankle_estimator.ros.runtime.
-use_large_dds_buffers`). ``use_sim_time`` drives the clock (and the timer) from ``/clock``.
+as raw CDR bytes, so publishing a sample costs only the publish calls. Sample ``k`` carries the
+header stamp ``t0 + stamp_k`` on the node clock (``t0`` = the node clock when publishing starts,
+``START_LEAD_S`` after the start is decided; ``stamp_k`` = ``k / rate_hz`` plus the jitter
+fault) and is published at its deadline ``t0 + k / rate_hz``: no drift.
+
+On the system clock a publishing thread sleeps to each deadline on the monotonic clock
+(absolute deadlines: the time a publish takes never shifts the next one) while a second thread
+simulates and serializes the chunks ahead; ``summary()`` reports how late after its deadline
+each IMU sample went out. Under ``use_sim_time`` (the clock from ``/clock``) an rclpy timer on
+the node clock publishes instead. Either way a late wake-up catches up on the samples it
+missed at most ``MAX_PER_TICK`` per period, so that a stall (a busy CPU) never turns into a
+burst that overflows the readers' transport buffers. All topics use sensor-data QoS; Fast DDS
+gets larger shared-memory buffers (:func:`ankle_estimator.ros.runtime.use_large_dds_buffers`).
 ``wait_for_subscribers`` holds the start until every topic has that many subscribers (then
 ``SETTLE_S`` more), so that a recorder started first gets sample 0; the node logs which topics
 it waits for, and after ``wait_timeout_s`` without them it exits (code 1) with one line naming
@@ -29,8 +34,13 @@ parameters (defaults in config/sim_node.yaml):
 {params}
 """
 
-CHUNK_S = 0.05          # simulated ahead of publishing [s]
-MAX_PER_TICK = 3        # samples a late tick may publish: catch up in steps, never in a burst
+CHUNK_S = 0.2           # simulated at once (the simulator's cost is mostly per chunk) [s]
+MAX_PER_TICK = 3        # samples a late wake-up may publish: catch up in steps, never in a burst
+CHUNKS_AHEAD = 2        # chunks the simulating thread keeps ready for the publishing thread
+START_LEAD_S = 0.05     # from the first chunk's simulation to t0: time to serialize it [s]
+ON_TIME_NS = 1_000_000  # an IMU sample published within this of its deadline is on time [ns]
+GIL_SWITCH_S = 0.0001   # the simulating thread yields the GIL to the publishing one this fast [s]
+LATENESS_BIN_NS = 100_000   # resolution of the lateness histogram [ns]; last bin: >= 100 ms
 SETTLE_S = 0.5          # after wait_for_subscribers is met, so that every reader has matched [s]
 LINGER_S = 0.3          # after the last sample, before leaving the graph [s]
 TASKS = ('walk', 'run', 'sit_to_stand')
@@ -168,6 +178,12 @@ def sim_node_class():
     from rclpy.node import Node
     from rclpy.qos import qos_profile_sensor_data
 
+    import queue
+    import threading
+    import time
+
+    import numpy as np
+
     from ankle_estimator import contract as c
     from ankle_estimator.io.messages import trial_rows
     from ankle_estimator.ros.runtime import message_class
@@ -192,10 +208,17 @@ def sim_node_class():
             self.done = False
             self.k = 0                       # next sample to publish
             self.t0_ns = None
+            self._simulated = 0              # samples simulated so far
             self._chunk_start = self._chunk_end = 0   # samples of the current chunk
             self._queue = []                 # per sample of the current chunk: [(publish, bytes)]
+            self._chunks = None              # serialized chunks from the simulating thread
+            self._threads = []               # simulating and publishing threads (system clock)
+            self._deadline0 = None           # monotonic deadline of sample 0 [ns] (threads)
+            self._lateness = [0] * 1001      # IMU publish after its deadline, LATENESS_BIN_NS bins
+            self.on_time = 0                 # IMU samples published within ON_TIME_NS
+            self.latest_ns = 0               # the latest an IMU sample went out [ns]
             self.late_ticks = 0
-            self.max_behind = 0           # most samples a tick found due
+            self.max_behind = 0           # most samples a wake-up found due
             self._settle_until = None
             self._wait_started = None        # time.monotonic() of the first start poll [s]
             self._timer = None
@@ -251,61 +274,155 @@ def sim_node_class():
                 return
             self._start_poll.cancel()
             self.destroy_timer(self._start_poll)
-            first = self._simulate()          # before t0: the first strides take a while
-            self.t0_ns = self.get_clock().now().nanoseconds
-            self._pack(first)
+            # before t0: the first strides take a while; the simulating thread starts a chunk
+            # behind, so that it never holds up the first samples
+            ahead = [self._simulate() for _ in range(CHUNKS_AHEAD)]
+            lead_ns = int(START_LEAD_S * 1e9)
+            self.t0_ns = self.get_clock().now().nanoseconds + lead_ns
+            deadline0 = time.monotonic_ns() + lead_ns      # t0 on the monotonic clock
+            self._chunks = queue.Queue(maxsize=CHUNKS_AHEAD)
+            self._make_current(self._serialize(ahead[0]))
+            for chunk in ahead[1:]:
+                if chunk.n:
+                    self._chunks.put(self._serialize(chunk))
             task = self.cfg['task']
             speed = '' if task == 'sit_to_stand' else f' {self.cfg["speed_kmh"]:g} km/h'
             until = f'for {self.cfg["duration_s"]:g} s' if self.total else 'until stopped'
             self.get_logger().info(f'publishing {task}{speed}, subject {self.cfg["subject"]}, '
                                    f'{self.rate:g} Hz, {until}')
-            self._timer = self.create_timer(1.0 / self.rate, self._guarded(self._tick))
-            self._tick()
+            if self.get_parameter('use_sim_time').value:
+                self._timer = self.create_timer(1.0 / self.rate, self._guarded(self._tick))
+                return
+            self._threads = [threading.Thread(target=self._guarded(target), name=name, daemon=True)
+                             for target, name in ((self._simulate_ahead, 'sim_node simulate'),
+                                                  (lambda: self._publish_loop(deadline0),
+                                                   'sim_node publish'))]
+            for thread in self._threads:
+                thread.start()
 
         def _simulate(self):
             """The next chunk of samples (CHUNK_S long, cut at the end of duration_s)."""
             n = max(1, round(CHUNK_S * self.rate))
             if self.total is not None:
-                n = min(n, self.total - self._chunk_end)
+                n = min(n, self.total - self._simulated)
+            self._simulated += n
             return self.sim.chunk(n)
 
-        def _pack(self, chunk) -> None:
-            """Serialize ``chunk`` (stamped from t0) into the per-sample publish queue."""
-            queue = [[] for _ in range(chunk.n)]
+        def _serialize(self, chunk) -> list:
+            """Per sample of ``chunk`` (stamped from t0): its [(publish, bytes)]."""
+            samples = [[] for _ in range(chunk.n)]
             for rows in trial_rows(chunk, self.t0_ns, truth=self.cfg['publish_truth']):
                 publish = self.pubs[rows.topic].publish
                 for i, data in zip(rows.sample.tolist(), rows.messages()):
-                    queue[i].append((publish, data))
-            self._queue = queue
-            self._chunk_start, self._chunk_end = self._chunk_end, self._chunk_end + chunk.n
+                    samples[i].append((publish, data))
+            return samples
 
-        def _prepare_chunk(self) -> None:
-            self._pack(self._simulate())
+        def _make_current(self, samples: list) -> None:
+            """Make ``samples`` (:meth:`_serialize`'d) the chunk being published."""
+            self._queue = samples
+            self._chunk_start, self._chunk_end = self._chunk_end, self._chunk_end + len(samples)
 
-        def _tick(self) -> None:
-            now = self.get_clock().now().nanoseconds
-            due = round((now - self.t0_ns) * self.rate / 1e9) + 1
+        def _next_chunk(self) -> bool:
+            """Make the next chunk current: from the queue (the simulating thread's, or one
+            simulated before t0), else simulated here (timer, use_sim_time). False if the node
+            ended (done) before the simulating thread delivered it."""
+            if not (self._threads or not self._chunks.empty()):
+                self._make_current(self._serialize(self._simulate()))
+                return True
+            while not self.done:
+                try:
+                    self._make_current(self._chunks.get(timeout=0.1))
+                    return True
+                except queue.Empty:
+                    continue
+            return False
+
+        def _simulate_ahead(self) -> None:
+            """Simulating thread: keep CHUNKS_AHEAD serialized chunks ready until the end."""
+            while not self.done and (self.total is None or self._simulated < self.total):
+                samples = self._serialize(self._simulate())
+                while not self.done:
+                    try:
+                        self._chunks.put(samples, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+
+        def _publish_due(self, elapsed_ns: int) -> bool:
+            """Publish the samples due ``elapsed_ns`` after t0 (at most MAX_PER_TICK of them);
+            True if more were due than that (still behind)."""
+            due = int(elapsed_ns * self.rate // 1e9) + 1
             if self.total is not None:
                 due = min(due, self.total)
             if due - self.k > 1:
                 self.late_ticks += 1
                 self.max_behind = max(self.max_behind, due - self.k)
-            due = min(due, self.k + MAX_PER_TICK)
-            while self.k < due:
-                if self.k == self._chunk_end:
-                    self._prepare_chunk()
+            end = min(due, self.k + MAX_PER_TICK)
+            while self.k < end:
+                if self.k == self._chunk_end and not self._next_chunk():
+                    break
                 for publish, data in self._queue[self.k - self._chunk_start]:
                     publish(data)
+                if self._deadline0 is not None:
+                    self._record_lateness(time.monotonic_ns() - self._deadline_ns(self.k))
                 self.k += 1
             if self.total is not None and self.k >= self.total:
-                self._timer.cancel()
                 self.done = True
+            return end < due
+
+        def _deadline_ns(self, k: int) -> int:
+            """Monotonic deadline of sample ``k`` [ns]."""
+            return self._deadline0 + round(k * 1e9 / self.rate)
+
+        def _record_lateness(self, late_ns: int) -> None:
+            self._lateness[min(max(late_ns, 0) // LATENESS_BIN_NS, len(self._lateness) - 1)] += 1
+            self.on_time += late_ns <= ON_TIME_NS
+            self.latest_ns = max(self.latest_ns, late_ns)
+
+        def _publish_loop(self, deadline0: int) -> None:
+            """Publishing thread: sleep to the next sample's deadline (when behind: one period
+            after this wake-up), publish what is due, until the end."""
+            self._deadline0 = deadline0
+            period_ns = round(1e9 / self.rate)
+            wake = deadline0
+            while not self.done and self.context.ok():
+                delay = wake - time.monotonic_ns()
+                if delay > 0:
+                    time.sleep(delay * 1e-9)
+                now = time.monotonic_ns()
+                behind = self._publish_due(now - deadline0)
+                wake = now + period_ns if behind else self._deadline_ns(self.k)
+
+        def _tick(self) -> None:
+            """Timer tick (use_sim_time): publish what is due on the node clock."""
+            self._publish_due(self.get_clock().now().nanoseconds - self.t0_ns)
+            if self.done:
+                self._timer.cancel()
             elif self.k == self._chunk_end:
-                self._prepare_chunk()      # after publishing, so that the next tick is ready
+                self._next_chunk()     # after publishing, so that the next tick is ready
+
+        def stop(self) -> None:
+            """End the publishing and simulating threads (done), waiting for them."""
+            self.done = True
+            for thread in self._threads:
+                thread.join()
+
+        def destroy_node(self):
+            self.stop()
+            super().destroy_node()
 
         def summary(self) -> str:
-            return (f'published {self.k} samples; {self.late_ticks} late ticks, at most '
+            text = (f'published {self.k} samples; {self.late_ticks} late wake-ups, at most '
                     f'{self.max_behind} samples behind')
+            n = sum(self._lateness)
+            if not n:
+                return text
+            cumulative = np.cumsum(self._lateness)
+            p50, p99 = (LATENESS_BIN_NS * (1 + int(np.searchsorted(cumulative, q * n)))
+                        for q in (0.5, 0.99))
+            return (f'{text}; IMU published after its deadline: {100 * self.on_time / n:.2f} % '
+                    f'within {ON_TIME_NS / 1e6:g} ms, p50 < {p50 / 1e6:.1f} ms, '
+                    f'p99 < {p99 / 1e6:.1f} ms, max {self.latest_ns / 1e6:.1f} ms')
 
     return SimNode
 
@@ -325,6 +442,7 @@ def main(argv=None) -> int:
 
     from ankle_estimator.ros.runtime import init_ros, make_executor
 
+    sys.setswitchinterval(GIL_SWITCH_S)
     stop = init_ros('sim_node', args, large_dds_buffers=True)
     if stop is None:
         return 2
@@ -337,6 +455,7 @@ def main(argv=None) -> int:
         executor = make_executor(node)
         while not (stop or node.done):
             executor.spin_once(timeout_sec=0.1)
+        node.stop()
         if isinstance(node.failure, SubscriberTimeout):
             print(f'sim_node: {node.failure}', file=sys.stderr)
             node.destroy_node()
