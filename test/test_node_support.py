@@ -1,25 +1,26 @@
-"""hybrid_node's pure parts: raw CDR readers, output messages, marker geometry, duration
+"""hybrid_node's pure parts: raw CDR readers, output messages (raw CDR), marker geometry, duration
 statistics, parameter validation and the estimator factory (no ROS graph)."""
 import math
 
 import numpy as np
 import pytest
 
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimension
 
 from ankle_estimator.core.factory import ESTIMATORS, make_estimator
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.ros.markers import LegGeometry, centre_of_pressure, grf_arrow, leg_points
 from ankle_estimator.nodes.params import (DEFAULTS, PARAMETERS, ConfigError, load_node_config,
                                          unknown_parameters)
-from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, read_float32_array,
-                                         read_grf, read_imu, read_joint_state)
+from ankle_estimator.nodes.estimate_cdr import estimate_messages
+from ankle_estimator.ros.convert import (LegMarkers, read_float32_array, read_grf, read_imu,
+                                         read_joint_state)
 from ankle_estimator.nodes.timing import DurationStats
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -80,17 +81,32 @@ def test_big_endian_cdr_is_read_too():
 
 
 # ------------------------------------------------------------------------------ outputs
-def test_estimate_messages_are_refilled_in_place():
-    out = EstimateMessages()
-    joint = out.joint
-    cov = np.arange(9.0).reshape(3, 3)
-    out.fill(Estimate(1.0, 0.1, -0.2, 650.0, 40.0, cov), 11, 22)
-    assert out.joint is joint and list(joint.name) == ['ankle']
-    assert (joint.header.stamp.sec, joint.header.stamp.nanosec) == (11, 22)
-    assert (joint.position[0], joint.velocity[0], joint.effort[0]) == (0.1, -0.2, 40.0)
-    w = out.wrench
-    assert (w.header.frame_id, w.wrench.force.z, w.wrench.torque.y) == ('ankle', 650.0, 40.0)
-    assert list(out.covariance.data) == list(range(9))
+def test_estimate_messages_decode_to_the_estimate():
+    """The five raw messages, read back by rclpy: the estimate, its stamp, its frame, the
+    covariance whole and the standard deviations (a negative variance gives 0, not NaN)."""
+    cov = np.array([[0.04, 0.001, 0.2], [0.001, 0.09, -0.3], [0.2, -0.3, -1e-9]])
+    raw = estimate_messages(Estimate(1.0, 0.1, -0.2, 650.0, 40.0, cov), 1_700_000_011, 22)
+    covariance, joint, wrench, joint_std, wrench_std = (
+        deserialize_message(data, kind) for data, kind in zip(raw, (
+            Float64MultiArray, JointState, WrenchStamped, JointState, WrenchStamped)))
+    assert list(covariance.data) == cov.ravel().tolist()
+    assert [(d.label, d.size, d.stride) for d in covariance.layout.dim] == [('row', 3, 9),
+                                                                             ('col', 3, 3)]
+    for msg in (joint, wrench, joint_std, wrench_std):
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_700_000_011, 22)
+    assert list(joint.name) == list(joint_std.name) == ['ankle'] and joint.header.frame_id == ''
+    assert (list(joint.position), list(joint.velocity), list(joint.effort)) == ([0.1], [-0.2],
+                                                                               [40.0])
+    assert wrench.header.frame_id == wrench_std.header.frame_id == 'ankle'
+    assert (wrench.wrench.force.z, wrench.wrench.torque.y, wrench.wrench.force.x) == (650.0, 40.0,
+                                                                                      0.0)
+    assert list(joint_std.position) == [0.2] and list(joint_std.velocity) == [0.3]
+    assert list(joint_std.effort) == [] and wrench_std.wrench.force.z == 0.0
+
+
+def test_estimate_messages_refuse_a_covariance_of_another_size():
+    with pytest.raises(ValueError, match='covariance'):
+        estimate_messages(Estimate(1.0, 0.1, -0.2, 650.0, 40.0, np.eye(4)), 1, 2)
 
 
 def test_leg_geometry_follows_the_angles():

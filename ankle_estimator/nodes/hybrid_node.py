@@ -41,11 +41,11 @@ from ankle_estimator.ros.markers import LegGeometry
 from ankle_estimator.nodes.params import (DEFAULTS, RUNTIME_PARAMETERS, ConfigError,
                                          load_node_config, parameter_table, unknown_parameters)
 from ankle_estimator.ros.runtime import init_ros, make_executor, spin_until_stopped
-from ankle_estimator.ros.convert import (EstimateMessages, LegMarkers, diagnostic_array,
-                                         read_float32_array, read_grf, read_imu,
-                                         read_joint_state)
+from ankle_estimator.ros.convert import (LegMarkers, diagnostic_array, read_float32_array,
+                                         read_grf, read_imu, read_joint_state)
 from ankle_estimator.core.sync import (MeasurementAssembler, output_problems, report_problems,
                                        report_rates, sensor_statuses)
+from ankle_estimator.nodes.estimate_cdr import estimate_messages
 from ankle_estimator.nodes.timing import DurationStats, PeriodicThread, stamp_latency_ns
 from ankle_estimator.nodes.node_estimator import node_estimator, pin_model_case
 
@@ -94,7 +94,6 @@ class HybridNode(Node):
                            else node_estimator(cfg, on_switch=self.get_logger().info))
         self._assembler = MeasurementAssembler(cfg.sync)
         self._sim_time = self.get_parameter('use_sim_time').value
-        self._out = EstimateMessages()
         self._pub_joint = self.create_publisher(JointState, 'ankle/estimate', OUTPUT_QOS)
         self._pub_wrench = self.create_publisher(WrenchStamped, 'grf/estimate', OUTPUT_QOS)
         self._pub_cov = self.create_publisher(Float64MultiArray, 'ankle/estimate/covariance',
@@ -282,14 +281,13 @@ class HybridNode(Node):
             self._skipped += 1
             self._reset_estimator()
             return
-        out = self._out
-        out.fill(est, sec, nanosec)
-        self._pub_cov.publish(out.covariance)
-        self._pub_joint.publish(out.joint)
-        self._pub_wrench.publish(out.wrench)
+        covariance, joint, wrench, joint_std, wrench_std = estimate_messages(est, sec, nanosec)
+        self._pub_cov.publish(covariance)
+        self._pub_joint.publish(joint)
+        self._pub_wrench.publish(wrench)
         self._latest = (est, self._last_knee, sec, nanosec)   # one object: read by the markers
-        self._pub_joint_std.publish(out.joint_std)
-        self._pub_wrench_std.publish(out.wrench_std)
+        self._pub_joint_std.publish(joint_std)
+        self._pub_wrench_std.publish(wrench_std)
         self._published += 1
         t3 = time.perf_counter_ns()
         self._step_stats.record_ns(t2 - t1)

@@ -1,7 +1,6 @@
 """ROS messages to and from the plain values of :mod:`ankle_estimator.core.sync`, markers and
-diagnostics; output messages are allocated once and refilled per sample.
-
-Outputs (one of each estimate message per IMU sample, stamped with that sample's header stamp):
+diagnostics. The estimate messages are written as raw CDR by
+:mod:`ankle_estimator.nodes.estimate_cdr`. Outputs (one of each estimate message per IMU sample, stamped with that sample's header stamp):
 
 * ``ankle/estimate`` sensor_msgs/JointState ``name=['ankle']``: position theta [rad], velocity
   theta_dot [rad/s], effort ankle torque [N m];
@@ -15,7 +14,6 @@ Outputs (one of each estimate message per IMU sample, stamped with that sample's
   [row (size 3, stride 9), col (3, 3)]``. It has no header: it is published right before its
   ``ankle/estimate``, one per estimate, so the k-th covariance belongs to the k-th estimate.
 """
-import math
 from struct import unpack_from
 from typing import Dict, Iterable, Optional, Tuple
 
@@ -24,11 +22,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, WrenchStamped
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import (ColorRGBA, Float32MultiArray, Float64MultiArray, MultiArrayDimension,
-                          MultiArrayLayout)
+from std_msgs.msg import ColorRGBA, Float32MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ankle_estimator import contract
 from ankle_estimator.interface import Estimate
 from ankle_estimator.ros.markers import LegGeometry, centre_of_pressure, grf_arrow, leg_points
 
@@ -137,42 +133,6 @@ def read_float32_array(data: bytes) -> tuple:
     o = _align(o, 4) + 4                  # data_offset
     n = unpack_from(e + 'I', data, o)[0]
     return unpack_from(f'{e}{n}f', data, o + 4)
-
-
-class EstimateMessages:
-    """The three estimate messages, allocated once; :meth:`fill` writes one estimate in."""
-
-    def __init__(self):
-        self.joint = JointState(name=[contract.ANKLE_JOINT], position=[0.0], velocity=[0.0],
-                                effort=[0.0])
-        self.wrench = WrenchStamped()
-        self.wrench.header.frame_id = contract.GRF_FRAME
-        self.joint_std = JointState(name=[contract.ANKLE_JOINT], position=[0.0], velocity=[0.0])
-        self.wrench_std = WrenchStamped()
-        self.wrench_std.header.frame_id = contract.GRF_FRAME
-        self.covariance = Float64MultiArray(
-            layout=MultiArrayLayout(dim=[MultiArrayDimension(label='row', size=3, stride=9),
-                                         MultiArrayDimension(label='col', size=3, stride=3)],
-                                    data_offset=0),
-            data=[0.0] * 9)
-
-    def fill(self, est: Estimate, sec: int, nanosec: int) -> None:
-        """Write ``est`` with header stamp ``sec``, ``nanosec`` (the IMU sample's)."""
-        j, w, js, ws = self.joint, self.wrench, self.joint_std, self.wrench_std
-        j.header.stamp.sec = w.header.stamp.sec = js.header.stamp.sec = ws.header.stamp.sec = sec
-        j.header.stamp.nanosec = w.header.stamp.nanosec = nanosec
-        js.header.stamp.nanosec = ws.header.stamp.nanosec = nanosec
-        cov = est.covariance
-        js.position[0], js.velocity[0], ws.wrench.force.z = (
-            math.sqrt(max(float(cov[i, i]), 0.0)) for i in range(3))
-        j.position[0] = est.theta
-        j.velocity[0] = est.theta_dot
-        j.effort[0] = est.torque
-        w.wrench.force.z = est.grf_z
-        w.wrench.torque.y = est.torque
-        data = self.covariance.data
-        for i, v in enumerate(est.covariance.flat):
-            data[i] = v
 
 
 _COLORS = {'thigh': (0.55, 0.55, 0.6), 'shank': (0.2, 0.45, 0.85), 'foot': (0.2, 0.7, 0.35),
