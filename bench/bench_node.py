@@ -1,4 +1,4 @@
-"""Real-time benchmark of hybrid_node: sim_node at 1000 Hz beside the estimator node, measured.
+"""Real-time benchmark of sim_node and hybrid_node: sim_node at 1000 Hz beside the estimator node.
 
 For each variant in turn (default: ``hybrid`` = hybrid_node with the hybrid LSTM-UKF, ``ukf`` =
 hybrid_node with ``estimator:=ukf``, ``naive`` = bench/naive_node.py), in its own ROS domain:
@@ -15,17 +15,30 @@ ground truth, separate processes), and check from this process:
   /diagnostics, and, for hybrid_node, its whole per-sample processing and its own
   stamp-to-publish latency;
 * CPU use of sim_node, the estimator node and this checker (percent of one core, from
-  /proc/PID/stat over the run);
+  /proc/PID/stat over the run), and the estimator node's per IMU sample [us];
+* sim_node's punctuality: the share of IMU samples received here within 1 ms of their stamp
+  (= their deadline) and, where sim_node reports it, within 1 ms after their deadline as
+  sim_node published them;
+* the machine's own punctuality during that run, measured beside it by bench/sleep_reference.py
+  (no ROS): a 1 kHz loop on absolute deadlines (the reference for sim_node) and the gaps of a
+  0.5 ms sleep loop (the reference for the latency target: p99 <= 2 ms, or where the gap's p99
+  exceeds 1 ms, <= twice that gap);
 * with ``--with-truth`` (sim_node then also publishes the ground truth, 6 topics instead of the
   4 sensor topics, and the checker subscribes to it): the ankle-angle RMSE against
   /ankle/ground_truth, a sanity check, not the accuracy figure.
+
+* ``--baseline DIR``: every variant also runs from the sources in DIR (another checkout, e.g.
+  main's: ``git archive main | tar -x -C DIR``, plus the built ``core/_native*.so``), sim_node
+  included, alternating with this checkout's, so both are measured side by side in one run.
 
 Prints a Markdown table and writes it into ``--out`` (default docs/performance.md) as the
 section ``## hybrid_node at 1000 Hz`` (replacing that section, the rest of the file is kept).
 
     .venv/bin/python bench/bench_node.py [--duration 60] [--rate 1000] [--variants hybrid,ukf,naive]
+        [--baseline DIR]
 """
 import argparse
+import json
 import os
 import signal
 import struct
@@ -146,7 +159,9 @@ class Checker:
         return {}
 
 
-def run_variant(name: str, args, domain: int) -> dict:
+def run_variant(name: str, args, domain: int, source=None) -> dict:
+    """One run of variant ``name`` (with sim_node) from this checkout, or from the sources in
+    ``source`` (a directory), with the sleep reference beside it."""
     import rclpy
     from rclpy.context import Context
     from ankle_estimator.ros.runtime import make_executor
@@ -154,7 +169,8 @@ def run_variant(name: str, args, domain: int) -> dict:
 
     # the child processes get the environment this script started with (the checker's own
     # Fast DDS profile below is not passed on: each node chooses its transport itself)
-    env = dict(START_ENV, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(START_ENV, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=str(source or ROOT))
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     use_large_dds_buffers()
     context = Context()
@@ -173,7 +189,9 @@ def run_variant(name: str, args, domain: int) -> dict:
     command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}'] if name != 'naive' else [])
     rt = ['chrt', '--fifo', str(args.realtime_priority)] if args.realtime_priority else []
     command = rt + command
-    node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT)
+    node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT,
+                            cwd=tempfile.gettempdir())     # the sources from PYTHONPATH only
+    reference = None
     try:
         while checker.node.count_publishers('/ankle/estimate') == 0 or \
                 checker.node.count_subscribers('/imu') < 2:
@@ -187,7 +205,10 @@ def run_variant(name: str, args, domain: int) -> dict:
              '-p', f'duration_s:={args.duration}', '-p', 'wait_for_subscribers:=1',
              '-p', f'seed:={args.seed}', '-p', f'speed_kmh:={args.speed}',
              '-p', f'publish_truth:={str(args.with_truth).lower()}'],
-            env=env, stdout=sim_log, stderr=subprocess.STDOUT)
+            env=env, stdout=sim_log, stderr=subprocess.STDOUT, cwd=tempfile.gettempdir())
+        reference = subprocess.Popen(
+            [sys.executable, str(ROOT / 'bench' / 'sleep_reference.py'), str(args.duration),
+             str(args.rate)], stdout=subprocess.PIPE, text=True)
         while not checker.imu and sim.poll() is None:
             executor.spin_once(timeout_sec=0.01)
         t0 = time.monotonic()
@@ -211,9 +232,11 @@ def run_variant(name: str, args, domain: int) -> dict:
         node.send_signal(signal.SIGINT)
         node_rc = node.wait(timeout=20)
         sim_text = _tail(sim_log)
+        machine = json.loads(reference.communicate(timeout=args.duration + 60)[0])
     finally:
-        if node.poll() is None:
-            node.kill()
+        for proc in (node, reference):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
         node_log.close()
         sim_log.close()
         logs.cleanup()
@@ -221,11 +244,13 @@ def run_variant(name: str, args, domain: int) -> dict:
         checker.node.destroy_node()
         rclpy.shutdown(context=context)
     published = int(round(args.duration * args.rate))
-    sim_late = 'n/a'
+    sim_late, sim_on_time = 'n/a', 'n/a'
     for line in sim_text.splitlines():
         if 'published' in line and 'samples' in line:
             published = int(line.split('published')[1].split()[0])
-            sim_late = line.split('samples;')[-1].strip()
+            sim_late = line.split('samples;')[1].split(';')[0].strip()
+            if 'within 1 ms' in line:
+                sim_on_time = line.split('deadline:')[1].split('%')[0].strip()
     est_stamps = {s for s, _, _ in checker.estimates}
     latency_ms = np.array([(r - s) / 1e6 for s, r, _ in checker.estimates])
     imu_ms = np.array([(r - s) / 1e6 for s, r in checker.imu_receipt.items()])
@@ -234,8 +259,15 @@ def run_variant(name: str, args, domain: int) -> dict:
     err = [th - checker.truth[s] for s, _, th in checker.estimates if s in checker.truth]
     diag = checker.latest_values()
     wall = t1 - t0
+    gap_p99 = machine['gap_p99_ms']
+    bound = 2.0 if gap_p99 <= 1.0 else 2 * gap_p99
     return {
-        'variant': name, 'startup_s': startup_s, 'published': published, 'sim_late': sim_late,
+        'variant': name, 'source': 'baseline' if source else 'this',
+        'startup_s': startup_s, 'published': published, 'sim_late': sim_late,
+        'sim_on_time': sim_on_time,
+        'imu_on_time_pct': 100 * float(np.sum(imu_ms <= 1.0)) / published,
+        **machine, 'latency_bound_ms': bound,
+        'latency_ok': 'yes' if np.percentile(latency_ms, 99) <= bound else 'no',
         'imu_received': len(checker.imu), 'estimates': len(checker.estimates),
         'missing': len(set(checker.imu) - est_stamps),
         'latency_p50_ms': np.percentile(latency_ms, 50),
@@ -253,6 +285,7 @@ def run_variant(name: str, args, domain: int) -> dict:
         'node_latency_p99_us': diag.get('latency_total_p99_us', 'n/a'),
         'cpu_sim': 100 * (cpu1['sim'] - cpu0['sim']) / wall,
         'cpu_node': 100 * (cpu1['node'] - cpu0['node']) / wall,
+        'cpu_node_per_sample_us': 1e6 * (cpu1['node'] - cpu0['node']) / (wall * args.rate),
         'cpu_checker': 100 * (cpu1['checker'] - cpu0['checker']) / wall,
         'theta_rmse_deg': (float(np.degrees(np.sqrt(np.mean(np.square(err))))) if err
                            else float('nan')),
@@ -260,43 +293,53 @@ def run_variant(name: str, args, domain: int) -> dict:
     }
 
 
-def scheduler_stalls(seconds: float = 5.0, sleep_s: float = 0.0005) -> np.ndarray:
-    """Gaps [ms] between the wake-ups of a plain ``time.sleep(sleep_s)`` loop, no ROS: how long
-    this machine leaves a waiting process unscheduled, the floor under any latency figure."""
-    wake = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        time.sleep(sleep_s)
-        wake.append(time.monotonic())
-    return np.diff(wake) * 1e3
+def _column(r: dict) -> str:
+    return DESCRIPTION[r['variant']] + (', baseline sources' if r['source'] == 'baseline' else '')
 
 
-def table(results, args, load, stalls) -> str:
-    p99, p999 = np.percentile(stalls, [99, 99.9])
+def table(results, args, load) -> str:
+    baseline = f' --baseline {args.baseline}' if args.baseline else ''
     lines = [
         SECTION, '',
         f'`bench/bench_node.py --duration {args.duration:g} --rate {args.rate:g} --input-case '
-        f'{args.input_case}` on this 2-core '
+        f'{args.input_case}{baseline}` on this 2-core '
         f'machine (load average before the run {load[0]:.2f}; other work shares the cores). '
-        'Each variant runs beside sim_node (separate processes; the four sensor topics of the '
+        'Each column runs beside sim_node (separate processes; the four sensor topics of the '
         f'contract{" and the ground truth" if args.with_truth else ""} at the rate), one after '
-        'the other, measured by a checker process.'
+        'the other, measured by a checker process; beside each, bench/sleep_reference.py measures '
+        'the machine itself (no ROS) in the same seconds.'
+        + (' "baseline sources" columns run sim_node and the node from another checkout (the '
+           'code before this change), alternating with this one.' if args.baseline else '')
         + (f' sim_node and the estimator node ran under `chrt --fifo {args.realtime_priority}`.'
-           if args.realtime_priority else '')
-        + f' The machine itself, before the run: a plain 0.5 ms sleep loop (no ROS) woke after '
-        f'gaps of p99 {p99:.2f} ms, p99.9 {p999:.1f} ms, max {stalls.max():.1f} ms.', '',
-        '| | target | ' + ' | '.join(DESCRIPTION[r['variant']] for r in results) + ' |',
+           if args.realtime_priority else ''), '',
+        '| | target | ' + ' | '.join(_column(r) for r in results) + ' |',
         '|---|---|' + '---|' * len(results),
     ]
-    targets = {'IMU samples without an estimate': '0',
-               'compute per sample p50 / p99 / max [us]': 'p99 <= 500',
-               'stamp to receipt of the estimate p50 / p99 / max [ms]': 'p99 <= 2'}
+    targets = {
+        'IMU samples without an estimate': '0',
+        'machine: 1 kHz sleep loop on absolute deadlines, wake-ups within 1 ms [%]': 'reference',
+        'sim_node: IMU samples published within 1 ms after their deadline [%]': '>= 99.5',
+        'estimator node CPU per IMU sample [us]': '<= half of the baseline',
+        'stamp to receipt of the estimate p50 / p99 / max [ms]':
+            'p99 <= 2, or <= 2 x the gap p99 where that exceeds 1 ms',
+        'start-up until subscribed and publishing [s]': '<= 0.5 (quiet machine)'}
     rows = [
+        ('machine: 1 kHz sleep loop on absolute deadlines, wake-ups within 1 ms [%]',
+         'deadline_on_time_pct', '{:.2f}'),
+        ('machine: lateness of those wake-ups p50 / p99 / max [ms]',
+         ('deadline_p50_ms', 'deadline_p99_ms', 'deadline_max_ms'), '{:.3f} / {:.2f} / {:.1f}'),
+        ('machine: 0.5 ms sleep loop, gaps between wake-ups p99 / p99.9 / max [ms]',
+         ('gap_p99_ms', 'gap_p999_ms', 'gap_max_ms'), '{:.2f} / {:.1f} / {:.1f}'),
         ('IMU samples published by sim_node', 'published', '{}'),
-        ('sim_node: timer ticks that came late', 'sim_late', '{}'),
+        ('sim_node: IMU samples published within 1 ms after their deadline [%]', 'sim_on_time',
+         '{}'),
+        ('sim_node: IMU samples received here within 1 ms of their stamp [%]', 'imu_on_time_pct',
+         '{:.2f}'),
+        ('sim_node: late wake-ups', 'sim_late', '{}'),
         ('IMU samples received by the checker', 'imu_received', '{}'),
         ('estimates received', 'estimates', '{}'),
         ('IMU samples without an estimate', 'missing', '{}'),
+        ('estimator node CPU per IMU sample [us]', 'cpu_node_per_sample_us', '{:.0f}'),
         ('compute per sample p50 / p99 / max [us]',
          ('compute_p50_us', 'compute_p99_us', 'compute_max_us'), '{} / {} / {}'),
         ('compute CPU time (thread) per sample p50 / p99 [us]',
@@ -305,6 +348,8 @@ def table(results, args, load, stalls) -> str:
         ('stamp to publish in the node p99 [us]', 'node_latency_p99_us', '{}'),
         ('stamp to receipt of the estimate p50 / p99 / max [ms]',
          ('latency_p50_ms', 'latency_p99_ms', 'latency_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
+        ('latency target of this run: p99 bound [ms], met', ('latency_bound_ms', 'latency_ok'),
+         '{:.2f}, {}'),
         ('of which upstream: stamp to receipt of the IMU sample itself p50 / p99 / max [ms]',
          ('imu_p50_ms', 'imu_p99_ms', 'imu_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
         ('of which the estimator node: IMU receipt to estimate receipt p50 / p99 / max [ms]',
@@ -312,7 +357,7 @@ def table(results, args, load, stalls) -> str:
         ('CPU estimator node [% of a core]', 'cpu_node', '{:.0f}'),
         ('CPU sim_node [% of a core]', 'cpu_sim', '{:.0f}'),
         ('CPU checker [% of a core]', 'cpu_checker', '{:.0f}'),
-        ('start-up until subscribed and publishing [s]', 'startup_s', '{:.1f}'),
+        ('start-up until subscribed and publishing [s]', 'startup_s', '{:.2f}'),
         ('exit code after SIGINT', 'node_exit', '{}'),
         ('load average (1 min) at the end of the run, incl. these processes', 'load_end', '{:.2f}'),
     ]
@@ -325,9 +370,11 @@ def table(results, args, load, stalls) -> str:
     lines += ['', 'Compute = the estimator step (naive: UKF + LSTM step), wall time and the '
               "thread's CPU time (which leaves out the time the process was not scheduled); "
               'processing = everything '
-              'hybrid_node does for a sample after its IMU message arrived (matching, step, three '
+              'hybrid_node does for a sample after its IMU message arrived (matching, step, five '
               'publishes). Latency is measured against the sample\'s header stamp, which sim_node '
-              'takes from the same system clock.', '']
+              'takes from the same system clock; sim_node publishes each sample at that stamp '
+              '(its deadline). Start-up: from starting the node\'s process (Python, imports, the '
+              'shipped model) until it subscribes to /imu and publishes /ankle/estimate.', '']
     return '\n'.join(lines)
 
 
@@ -342,6 +389,8 @@ def main() -> int:
     parser.add_argument('--with-truth', action='store_true',
                         help='also publish and check the ground truth (angle RMSE)')
     parser.add_argument('--out', type=Path, default=ROOT / 'docs' / 'performance.md')
+    parser.add_argument('--baseline', type=Path, metavar='DIR',
+                        help='also run every variant from the sources in DIR (side by side)')
     parser.add_argument('--realtime-priority', type=int, default=0, metavar='N',
                         help='run sim_node and the estimator node under `chrt --fifo N` '
                              '(SCHED_FIFO, needs root or CAP_SYS_NICE); 0 = normal scheduling')
@@ -350,13 +399,17 @@ def main() -> int:
     unknown = [n for n in names if n not in VARIANTS]
     if unknown:
         parser.error(f'unknown variant(s) {", ".join(unknown)}; allowed: {", ".join(VARIANTS)}')
+    if args.baseline and not (args.baseline / 'ankle_estimator' / 'nodes').is_dir():
+        parser.error(f'--baseline {args.baseline}: not a checkout of this package')
     load = os.getloadavg()
-    stalls = scheduler_stalls()
+    runs = [(name, source) for name in names
+            for source in ([args.baseline, None] if args.baseline else [None])]
     results = []
-    for i, name in enumerate(names):
-        print(f'{name}: {args.duration:g} s at {args.rate:g} Hz ...', flush=True)
-        results.append(run_variant(name, args, DOMAIN_BASE + i))
-    text = table(results, args, load, stalls)
+    for i, (name, source) in enumerate(runs):
+        print(f'{name}{" (baseline)" if source else ""}: {args.duration:g} s at '
+              f'{args.rate:g} Hz ...', flush=True)
+        results.append(run_variant(name, args, DOMAIN_BASE + i, source))
+    text = table(results, args, load)
     write_section(args.out, text)
     print(text)
     return 0
