@@ -13,6 +13,7 @@ judged to be in the future. A step of the device clock (a reboot, an NTP step) m
 after half a window, after which the stamps are accepted again and the step restarts the
 timeline like any other jump.
 """
+from bisect import bisect_left, insort
 from collections import deque
 from typing import Optional
 
@@ -23,14 +24,18 @@ class ClockOffset:
     """Running estimate of ``stamp - receive time`` [s] of one stamped stream."""
 
     def __init__(self, window: int = WINDOW):
-        self._recent: deque = deque(maxlen=window)
+        self._recent: deque = deque(maxlen=window)   # the last offsets, in arrival order
+        self._ordered: list = []                     # the same, sorted
         self.offset: Optional[float] = None      # [s]; None before the first message
 
     def update(self, stamp: float, now: float) -> float:
         """Take the message stamped ``stamp`` and received at ``now`` (both [s], finite) into
         account; returns the new offset estimate [s]."""
-        self._recent.append(stamp - now)
-        ordered = sorted(self._recent)
+        ordered, offset = self._ordered, stamp - now
+        if len(self._recent) == self._recent.maxlen:
+            del ordered[bisect_left(ordered, self._recent[0])]
+        self._recent.append(offset)
+        insort(ordered, offset)
         mid = len(ordered) // 2
         self.offset = ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
         return self.offset

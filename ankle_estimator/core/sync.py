@@ -242,7 +242,8 @@ class MeasurementAssembler:
     # ------------------------------------------------------------------ IMU
     def is_complete(self, stamp: float) -> bool:
         """True if no enabled, live sensor is still expected to deliver for IMU ``stamp``."""
-        return not self.waiting_for(stamp)
+        period = self._imu_period
+        return not any(ch.expected(stamp, period) for ch in self._channels.values())
 
     def waiting_for(self, stamp: float) -> list:
         """The enabled, live sensors still expected to deliver for IMU ``stamp`` (see Waiting)."""
