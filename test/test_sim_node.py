@@ -186,6 +186,50 @@ def test_sim_node_and_recorder_in_one_process(tmp_path, monkeypatch):
 
 
 @pytest.mark.ros
+def test_a_late_wake_up_catches_up_in_steps_and_in_order(monkeypatch, ros_domain_id):
+    """Ten periods late, a wake-up publishes at most MAX_PER_TICK samples (each sample's
+    messages together, in sample order) and says it is still behind; on time, exactly the one
+    sample due. What goes out is the simulation, stamped t0 + k / rate."""
+    import functools
+    import queue
+    from types import SimpleNamespace
+
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from ankle_estimator.io.messages import trial_rows
+    from ankle_sim.sim_node import MAX_PER_TICK, sim_node_class
+
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    params = {'rate_hz': 1000.0, 'publish_truth': False, 'seed': 4}
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        sim = sim_node_class()(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        sent = []
+        sim.pubs = {t: SimpleNamespace(publish=functools.partial(lambda t, d: sent.append((t, d)), t))
+                    for t in sim.pubs}
+        sim.t0_ns, sim._chunks = 5_000_000_000, queue.Queue()
+        sim._make_current(sim._serialize(sim._simulate()))
+        assert sim._publish_due(10_000_000) is True             # samples 0-10 due
+        assert sim.k == MAX_PER_TICK and sim.late_ticks == 1 and sim.max_behind == 11
+        assert sim._publish_due(10_500_000) is True and sim.k == 2 * MAX_PER_TICK
+        while sim._publish_due(10_500_000):
+            pass
+        assert sim.k == 11
+        assert sim._publish_due(11_000_000) is False and sim.k == 12   # on time: one sample
+        assert sim._publish_due(11_200_000) is False and sim.k == 12   # nothing due yet
+        sim.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    expected = [(r.topic, m) for k in range(12) for r in
+                trial_rows(make_simulator(read_config(params)).chunk(12), 5_000_000_000, truth=False)
+                for i, m in zip(r.sample.tolist(), r.messages()) if i == k]
+    assert sent == expected
+
+
+@pytest.mark.ros
 def test_use_sim_time_stamps_follow_clock(tmp_path, monkeypatch):
     import rclpy
     from rclpy.parameter import Parameter
