@@ -15,7 +15,9 @@ ground truth, separate processes), and check from this process:
   /diagnostics, and, for hybrid_node, its whole per-sample processing and its own
   stamp-to-publish latency;
 * CPU use of sim_node, the estimator node and this checker (percent of one core, from
-  /proc/PID/stat over the run), and the estimator node's per IMU sample [us];
+  /proc/PID/stat over the run), and the estimator node's per IMU sample [us] (its CPU time
+  over the IMU samples this checker received in the same interval); variant ``floor``
+  (bench/floor_node.py) only receives the inputs: the executor's own cost;
 * sim_node's punctuality: the share of IMU samples received here within 1 ms of their stamp
   (= their deadline) and, where sim_node reports it, within 1 ms after their deadline as
   sim_node published them;
@@ -27,9 +29,11 @@ ground truth, separate processes), and check from this process:
   4 sensor topics, and the checker subscribes to it): the ankle-angle RMSE against
   /ankle/ground_truth, a sanity check, not the accuracy figure.
 
-* ``--baseline DIR``: every variant also runs from the sources in DIR (another checkout, e.g.
-  main's: ``git archive main | tar -x -C DIR``, plus the built ``core/_native*.so``), sim_node
-  included, alternating with this checkout's, so both are measured side by side in one run.
+* ``--baseline DIR``: hybrid and ukf also run from the sources in DIR (another checkout, e.g.
+  main's: ``git archive main | tar -x -C DIR``, plus the built ``core/_native*.so``), in one
+  run with this checkout's: first node and sim_node both from DIR (the system as it was), then
+  the node from DIR beside this checkout's sim_node (the node compared on the same input),
+  then both from this checkout.
 
 Prints a Markdown table and writes it into ``--out`` (default docs/performance.md) as the
 section ``## hybrid_node at 1000 Hz`` (replacing that section, the rest of the file is kept).
@@ -62,11 +66,13 @@ VARIANTS = {
     'hybrid': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=hybrid'],
     'ukf': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=ukf'],
     'naive': [sys.executable, str(ROOT / 'bench' / 'naive_node.py')],
+    'floor': [sys.executable, str(ROOT / 'bench' / 'floor_node.py')],
 }
 DESCRIPTION = {
     'hybrid': 'hybrid_node, hybrid LSTM-UKF (EventsExecutor)',
     'ukf': 'hybrid_node, `estimator:=ukf` (EventsExecutor)',
     'naive': 'naive node: SingleThreadedExecutor, filterpy UKF + torch LSTM step',
+    'floor': 'floor: the four inputs received, nothing done (bench/floor_node.py)',
 }
 
 
@@ -159,9 +165,14 @@ class Checker:
         return {}
 
 
-def run_variant(name: str, args, domain: int, source=None) -> dict:
-    """One run of variant ``name`` (with sim_node) from this checkout, or from the sources in
-    ``source`` (a directory), with the sleep reference beside it."""
+def _pct(values: np.ndarray, q: float) -> float:
+    """The ``q`` th percentile of ``values`` (NaN if there are none: the floor variant)."""
+    return float(np.percentile(values, q)) if len(values) else float('nan')
+
+
+def run_variant(name: str, args, domain: int, node_source=None, sim_source=None) -> dict:
+    """One run of variant ``name`` beside sim_node, each from this checkout or from the sources
+    in ``node_source`` / ``sim_source`` (a directory), with the sleep reference beside it."""
     import rclpy
     from rclpy.context import Context
     from ankle_estimator.ros.runtime import make_executor
@@ -170,7 +181,8 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
     # the child processes get the environment this script started with (the checker's own
     # Fast DDS profile below is not passed on: each node chooses its transport itself)
     env = dict(START_ENV, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONPATH=str(source or ROOT))
+               PYTHONPATH=str(node_source or ROOT))
+    sim_env = dict(env, PYTHONPATH=str(sim_source or ROOT))
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     use_large_dds_buffers()
     context = Context()
@@ -178,7 +190,7 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
     from ankle_estimator.nodes.hybrid_node import MSG_TYPES, TOPICS
     from ankle_estimator.contract import CASE_SENSORS
     from ankle_estimator.core.sync import SENSORS
-    used = CASE_SENSORS[args.input_case] if name != 'naive' else SENSORS
+    used = CASE_SENSORS[args.input_case] if name in ('hybrid', 'ukf') else SENSORS
     unused = [('/' + TOPICS[s], MSG_TYPES[s]) for s in SENSORS if s not in used]
     checker = Checker(context, args.with_truth, unused)
     executor = make_executor(checker.node, context=context)
@@ -186,7 +198,8 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
     logs = tempfile.TemporaryDirectory(prefix='bench_node_')
     node_log = open(Path(logs.name) / 'node.log', 'w+')
     sim_log = open(Path(logs.name) / 'sim.log', 'w+')
-    command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}'] if name != 'naive' else [])
+    command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}']
+                                if name in ('hybrid', 'ukf') else [])
     rt = ['chrt', '--fifo', str(args.realtime_priority)] if args.realtime_priority else []
     command = rt + command
     node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT,
@@ -205,7 +218,7 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
              '-p', f'duration_s:={args.duration}', '-p', 'wait_for_subscribers:=1',
              '-p', f'seed:={args.seed}', '-p', f'speed_kmh:={args.speed}',
              '-p', f'publish_truth:={str(args.with_truth).lower()}'],
-            env=env, stdout=sim_log, stderr=subprocess.STDOUT, cwd=tempfile.gettempdir())
+            env=sim_env, stdout=sim_log, stderr=subprocess.STDOUT, cwd=tempfile.gettempdir())
         reference = subprocess.Popen(
             [sys.executable, str(ROOT / 'bench' / 'sleep_reference.py'), str(args.duration),
              str(args.rate)], stdout=subprocess.PIPE, text=True)
@@ -213,7 +226,7 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
             executor.spin_once(timeout_sec=0.01)
         t0 = time.monotonic()
         cpu0 = cpu1 = {'sim': cpu_seconds(sim.pid), 'node': cpu_seconds(node.pid),
-                       'checker': time.process_time()}
+                       'checker': time.process_time(), 'imu': len(checker.imu)}
         t1 = t0
         while sim.poll() is None:      # CPU over the run: the last reading before sim_node ends
             executor.spin_once(timeout_sec=0.05)
@@ -221,7 +234,7 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
                 continue
             try:
                 cpu1 = {'sim': cpu_seconds(sim.pid), 'node': cpu_seconds(node.pid),
-                        'checker': time.process_time()}
+                        'checker': time.process_time(), 'imu': len(checker.imu)}
                 t1 = time.monotonic()
             except (FileNotFoundError, ProcessLookupError):
                 break
@@ -262,20 +275,21 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
     gap_p99 = machine['gap_p99_ms']
     bound = 2.0 if gap_p99 <= 1.0 else 2 * gap_p99
     return {
-        'variant': name, 'source': 'baseline' if source else 'this',
+        'variant': name, 'node_source': 'baseline' if node_source else 'this',
+        'sim_source': 'baseline' if sim_source else 'this',
         'startup_s': startup_s, 'published': published, 'sim_late': sim_late,
         'sim_on_time': sim_on_time,
         'imu_on_time_pct': 100 * float(np.sum(imu_ms <= 1.0)) / published,
         **machine, 'latency_bound_ms': bound,
-        'latency_ok': 'yes' if np.percentile(latency_ms, 99) <= bound else 'no',
+        'latency_ok': 'yes' if _pct(latency_ms, 99) <= bound else 'no',
         'imu_received': len(checker.imu), 'estimates': len(checker.estimates),
         'missing': len(set(checker.imu) - est_stamps),
-        'latency_p50_ms': np.percentile(latency_ms, 50),
-        'latency_p99_ms': np.percentile(latency_ms, 99), 'latency_max_ms': latency_ms.max(),
-        'imu_p50_ms': np.percentile(imu_ms, 50), 'imu_p99_ms': np.percentile(imu_ms, 99),
-        'imu_max_ms': imu_ms.max(),
-        'added_p50_ms': np.percentile(added_ms, 50), 'added_p99_ms': np.percentile(added_ms, 99),
-        'added_max_ms': added_ms.max(),
+        'latency_p50_ms': _pct(latency_ms, 50),
+        'latency_p99_ms': _pct(latency_ms, 99), 'latency_max_ms': _pct(latency_ms, 100),
+        'imu_p50_ms': _pct(imu_ms, 50), 'imu_p99_ms': _pct(imu_ms, 99),
+        'imu_max_ms': _pct(imu_ms, 100),
+        'added_p50_ms': _pct(added_ms, 50), 'added_p99_ms': _pct(added_ms, 99),
+        'added_max_ms': _pct(added_ms, 100),
         'compute_p50_us': diag.get('compute_total_p50_us', 'n/a'),
         'compute_p99_us': diag.get('compute_total_p99_us', 'n/a'),
         'compute_max_us': diag.get('compute_total_max_us', 'n/a'),
@@ -285,7 +299,8 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
         'node_latency_p99_us': diag.get('latency_total_p99_us', 'n/a'),
         'cpu_sim': 100 * (cpu1['sim'] - cpu0['sim']) / wall,
         'cpu_node': 100 * (cpu1['node'] - cpu0['node']) / wall,
-        'cpu_node_per_sample_us': 1e6 * (cpu1['node'] - cpu0['node']) / (wall * args.rate),
+        'cpu_node_per_sample_us': (1e6 * (cpu1['node'] - cpu0['node'])
+                                   / max(cpu1['imu'] - cpu0['imu'], 1)),
         'cpu_checker': 100 * (cpu1['checker'] - cpu0['checker']) / wall,
         'theta_rmse_deg': (float(np.degrees(np.sqrt(np.mean(np.square(err))))) if err
                            else float('nan')),
@@ -294,7 +309,10 @@ def run_variant(name: str, args, domain: int, source=None) -> dict:
 
 
 def _column(r: dict) -> str:
-    return DESCRIPTION[r['variant']] + (', baseline sources' if r['source'] == 'baseline' else '')
+    if 'baseline' not in (r['node_source'], r['sim_source']):
+        return DESCRIPTION[r['variant']] + (', this checkout' if len(_column.sources) > 1 else '')
+    return (DESCRIPTION[r['variant']] + f'; node: {r["node_source"]}, sim_node: '
+            f'{r["sim_source"]}')
 
 
 def table(results, args, load) -> str:
@@ -308,8 +326,8 @@ def table(results, args, load) -> str:
         f'contract{" and the ground truth" if args.with_truth else ""} at the rate), one after '
         'the other, measured by a checker process; beside each, bench/sleep_reference.py measures '
         'the machine itself (no ROS) in the same seconds.'
-        + (' "baseline sources" columns run sim_node and the node from another checkout (the '
-           'code before this change), alternating with this one.' if args.baseline else '')
+        + (' "baseline" = run from another checkout (the code before this change), in the '
+           'same run.' if args.baseline else '')
         + (f' sim_node and the estimator node ran under `chrt --fifo {args.realtime_priority}`.'
            if args.realtime_priority else ''), '',
         '| | target | ' + ' | '.join(_column(r) for r in results) + ' |',
@@ -402,13 +420,17 @@ def main() -> int:
     if args.baseline and not (args.baseline / 'ankle_estimator' / 'nodes').is_dir():
         parser.error(f'--baseline {args.baseline}: not a checkout of this package')
     load = os.getloadavg()
-    runs = [(name, source) for name in names
-            for source in ([args.baseline, None] if args.baseline else [None])]
+    sources = ([(args.baseline, args.baseline), (args.baseline, None), (None, None)]
+               if args.baseline else [(None, None)])
+    _column.sources = sources
     results = []
-    for i, (name, source) in enumerate(runs):
-        print(f'{name}{" (baseline)" if source else ""}: {args.duration:g} s at '
+    for i, (name, (node_source, sim_source)) in enumerate(   # naive, floor: this checkout
+            (name, pair) for name in names
+            for pair in (sources if name in ('hybrid', 'ukf') else [(None, None)])):
+        print(f'{name} (node {"baseline" if node_source else "this"}, sim_node '
+              f'{"baseline" if sim_source else "this"}): {args.duration:g} s at '
               f'{args.rate:g} Hz ...', flush=True)
-        results.append(run_variant(name, args, DOMAIN_BASE + i, source))
+        results.append(run_variant(name, args, DOMAIN_BASE + i, node_source, sim_source))
     text = table(results, args, load)
     write_section(args.out, text)
     print(text)
