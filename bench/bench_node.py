@@ -392,7 +392,10 @@ def table(results, args, load) -> str:
               'publishes). Latency is measured against the sample\'s header stamp, which sim_node '
               'takes from the same system clock; sim_node publishes each sample at that stamp '
               '(its deadline). Start-up: from starting the node\'s process (Python, imports, the '
-              'shipped model) until it subscribes to /imu and publishes /ankle/estimate.', '']
+              'shipped model) until it subscribes to /imu and publishes /ankle/estimate. Floor = '
+              'bench/floor_node.py: the four input topics received, with callbacks that do '
+              'nothing, on the same executor: what rclpy and Fast DDS cost any Python node for '
+              'these inputs alone.', '']
     return '\n'.join(lines)
 
 

@@ -1,69 +1,105 @@
 """hybrid_node's five estimate messages of a sample as raw CDR bytes, ready to publish.
 
 The messages (see :mod:`ankle_estimator.ros.convert` for their content) keep one layout from
-sample to sample: only the stamp and the numbers change. Each is laid out once by
-:class:`~ankle_estimator.io.cdr_layout.FixedLayout` (the template's bytes equal rosbags'
-``serialize_cdr``, padding zeroed) and per sample the numbers are written into a copy of the
-template with ``struct.pack_into``: a few microseconds for all five, where building rclpy
-messages and letting rclpy serialize them cost about ten times that.
+sample to sample: only the stamp and the numbers change. Each is serialized once by rclpy as a
+template, with distinct sentinel values in the fields this module writes so that their byte
+offsets can be found; per sample the numbers are written into a copy of the template with
+``struct.pack_into``: a few microseconds for all five, where filling rclpy messages and letting
+rclpy serialize them cost several times that. (rclpy, already loaded by the node: no other
+serializer to import at start-up.)
 """
 import math
 import struct
 from typing import Tuple
 
 import numpy as np
+from geometry_msgs.msg import WrenchStamped
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from ankle_estimator import contract
 from ankle_estimator.interface import Estimate
-from ankle_estimator.io.cdr_layout import FixedLayout
-from ankle_estimator.io.messages import TYPESTORE
 
-_T = TYPESTORE.types
 _STAMP = struct.Struct('<iI')      # header.stamp sec, nanosec
 _DOUBLE = struct.Struct('<d')
+_SENTINEL_STAMP = (1_234_567_891, 987_654_321)
+_CDR_LE = b'\x00\x01'             # the encapsulation this module writes (little endian)
 
 
-def _header(frame_id: str):
-    return _T['std_msgs/msg/Header'](_T['builtin_interfaces/msg/Time'](0, 0), frame_id)
-
-
-def _joint_state(with_effort: bool):
-    one = np.zeros(1)
-    return _T['sensor_msgs/msg/JointState'](_header(''), [contract.ANKLE_JOINT], one, one,
-                                            one if with_effort else np.zeros(0))
-
-
-def _wrench_stamped():
-    vector = _T['geometry_msgs/msg/Vector3']
-    return _T['geometry_msgs/msg/WrenchStamped'](
-        _header(contract.GRF_FRAME), _T['geometry_msgs/msg/Wrench'](vector(0.0, 0.0, 0.0),
-                                                                    vector(0.0, 0.0, 0.0)))
-
-
-def _covariance():
-    dim = _T['std_msgs/msg/MultiArrayDimension']
-    layout = _T['std_msgs/msg/MultiArrayLayout']([dim('row', 3, 9), dim('col', 3, 3)], 0)
-    return _T['std_msgs/msg/Float64MultiArray'](layout, np.zeros(9))
+def _sentinel(i: int) -> float:
+    """The i-th field's marker value, unlikely to occur anywhere else in a message."""
+    return -1.2345678901234567e300 * (i + 1)
 
 
 class _Message:
-    """One message layout: a template and the byte offsets of the fields this module writes."""
+    """One message layout: its template bytes and the byte offsets of the stamp and of the
+    ``fields`` (``(message, i) -> None`` setters writing value ``_sentinel(i)``)."""
 
-    def __init__(self, msgtype: str, template, fields: Tuple[str, ...]):
-        layout = FixedLayout(TYPESTORE, msgtype, template)
-        self.template = layout.template.tobytes()
-        self.offsets = tuple(layout.leaves[f].offset for f in fields)
+    def __init__(self, make, fields, stamped: bool = True):
+        self.template = serialize_message(make())
+        if self.template[:2] != _CDR_LE:   # pragma: no cover - a big-endian host
+            raise RuntimeError('rclpy serializes big-endian CDR here; estimate_cdr writes '
+                               'little-endian fields')
+        probe = make()
+        if stamped:
+            probe.header.stamp.sec, probe.header.stamp.nanosec = _SENTINEL_STAMP
+        for i, set_field in enumerate(fields):
+            set_field(probe, i)
+        data = serialize_message(probe)
+        marks = ([_STAMP.pack(*_SENTINEL_STAMP)] if stamped else []) + [
+            _DOUBLE.pack(_sentinel(i)) for i in range(len(fields))]
+        self.offsets = tuple(_unique_offset(data, mark) for mark in marks)
 
 
-_JOINT = _Message('sensor_msgs/msg/JointState', _joint_state(True),
-                  ('header.stamp.sec', 'position', 'velocity', 'effort'))
-_JOINT_STD = _Message('sensor_msgs/msg/JointState', _joint_state(False),
-                      ('header.stamp.sec', 'position', 'velocity'))
-_WRENCH = _Message('geometry_msgs/msg/WrenchStamped', _wrench_stamped(),
-                   ('header.stamp.sec', 'wrench.force.z', 'wrench.torque.y'))
-_WRENCH_STD = _Message('geometry_msgs/msg/WrenchStamped', _wrench_stamped(),
-                       ('header.stamp.sec', 'wrench.force.z'))
-_COVARIANCE = _Message('std_msgs/msg/Float64MultiArray', _covariance(), ('data',))
+def _unique_offset(data: bytes, mark: bytes) -> int:
+    offset = data.find(mark)
+    if offset < 0 or data.find(mark, offset + 1) >= 0:   # pragma: no cover - a layout bug
+        raise RuntimeError('estimate_cdr: a field of an estimate message was not found once')
+    return offset
+
+
+def _joint_state(with_effort: bool) -> JointState:
+    return JointState(name=[contract.ANKLE_JOINT], position=[0.0], velocity=[0.0],
+                      effort=[0.0] if with_effort else [])
+
+
+def _wrench_stamped() -> WrenchStamped:
+    msg = WrenchStamped()
+    msg.header.frame_id = contract.GRF_FRAME
+    return msg
+
+
+def _covariance() -> Float64MultiArray:
+    return Float64MultiArray(
+        layout=MultiArrayLayout(dim=[MultiArrayDimension(label='row', size=3, stride=9),
+                                     MultiArrayDimension(label='col', size=3, stride=3)],
+                                data_offset=0),
+        data=[0.0] * 9)
+
+
+def _set(path: str, index: int = None):
+    """Setter of ``message.path`` (dotted; ``[index]`` of a sequence) to the sentinel."""
+    *parents, name = path.split('.')
+
+    def set_field(message, i):
+        for parent in parents:
+            message = getattr(message, parent)
+        if index is None:
+            setattr(message, name, _sentinel(i))
+        else:
+            values = list(getattr(message, name))
+            values[index] = _sentinel(i)
+            setattr(message, name, values)
+    return set_field
+
+
+_JOINT = _Message(lambda: _joint_state(True), (_set('position', 0), _set('velocity', 0),
+                                                 _set('effort', 0)))
+_JOINT_STD = _Message(lambda: _joint_state(False), (_set('position', 0), _set('velocity', 0)))
+_WRENCH = _Message(_wrench_stamped, (_set('wrench.force.z'), _set('wrench.torque.y')))
+_WRENCH_STD = _Message(_wrench_stamped, (_set('wrench.force.z'),))
+_COVARIANCE = _Message(_covariance, (_set('data', 0),), stamped=False)
 
 
 def _filled(message: _Message, sec: int, nanosec: int, values) -> bytes:
