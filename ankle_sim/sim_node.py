@@ -7,11 +7,13 @@ header stamp ``t0 + stamp_k`` on the node clock (``t0`` = the node clock when pu
 ``START_LEAD_S`` after the start is decided; ``stamp_k`` = ``k / rate_hz`` plus the jitter
 fault) and is published at its deadline ``t0 + k / rate_hz``: no drift.
 
-On the system clock a publishing thread sleeps to each deadline on the monotonic clock
-(absolute deadlines: the time a publish takes never shifts the next one) while a second thread
-simulates and serializes the chunks ahead; ``summary()`` reports how late after its deadline
-each IMU sample went out. Under ``use_sim_time`` (the clock from ``/clock``) an rclpy timer on
-the node clock publishes instead. Either way a late wake-up catches up on the samples it
+In its own process (the ``sim_node`` console script, ``publish_thread=True``) a publishing
+thread sleeps to each deadline on the monotonic clock (absolute deadlines: the time a publish
+takes never shifts the next one) while a second thread simulates and serializes the chunks
+ahead; ``summary()`` reports how late after its deadline each sample went out. Under
+``use_sim_time`` (the clock from ``/clock``), and when the node shares an executor with other
+nodes of the process (the class's default: its readers there are served by the same executor,
+which a thread would outpace), an rclpy timer on the node clock publishes instead. Either way a late wake-up catches up on the samples it
 missed at most ``MAX_PER_TICK`` per period, so that a stall (a busy CPU) never turns into a
 burst that overflows the readers' transport buffers. All topics use sensor-data QoS; Fast DDS
 gets larger shared-memory buffers (:func:`ankle_estimator.ros.runtime.use_large_dds_buffers`).
@@ -189,10 +191,13 @@ def sim_node_class():
     from ankle_estimator.ros.runtime import message_class
 
     class SimNode(Node):
-        """Publishes the contract from a Simulator; ``done`` turns True after ``duration_s``."""
+        """Publishes the contract from a Simulator; ``done`` turns True after ``duration_s``.
+        ``publish_thread``: publish from a thread of its own on the system clock (see the
+        module), else from an rclpy timer of the executor the node is added to."""
 
-        def __init__(self, **kwargs):
+        def __init__(self, publish_thread: bool = False, **kwargs):
             super().__init__('sim_node', **kwargs)
+            self._publish_thread = publish_thread
             dynamic = ParameterDescriptor(dynamic_typing=True)
             raw = {name: self.declare_parameter(name, spec.default, dynamic).value
                    for name, spec in PARAMS.items()}
@@ -290,7 +295,7 @@ def sim_node_class():
             until = f'for {self.cfg["duration_s"]:g} s' if self.total else 'until stopped'
             self.get_logger().info(f'publishing {task}{speed}, subject {self.cfg["subject"]}, '
                                    f'{self.rate:g} Hz, {until}')
-            if self.get_parameter('use_sim_time').value:
+            if self.get_parameter('use_sim_time').value or not self._publish_thread:
                 self._timer = self.create_timer(1.0 / self.rate, self._guarded(self._tick))
                 return
             self._threads = [threading.Thread(target=self._guarded(target), name=name, daemon=True)
@@ -448,7 +453,7 @@ def main(argv=None) -> int:
         return 2
     try:
         try:
-            node = sim_node_class()()
+            node = sim_node_class()(publish_thread=True)
         except ParameterError as err:
             print(f'sim_node: {err}', file=sys.stderr)
             return 2
