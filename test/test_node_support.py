@@ -102,6 +102,11 @@ def test_estimate_messages_decode_to_the_estimate():
                                                                                       0.0)
     assert list(joint_std.position) == [0.2] and list(joint_std.velocity) == [0.3]
     assert list(joint_std.effort) == [] and wrench_std.wrench.force.z == 0.0
+    strict = [TYPESTORE.deserialize_cdr(data, kind) for data, kind in zip(raw, (   # no spare bytes
+        'std_msgs/msg/Float64MultiArray', 'sensor_msgs/msg/JointState',
+        'geometry_msgs/msg/WrenchStamped', 'sensor_msgs/msg/JointState',
+        'geometry_msgs/msg/WrenchStamped'))]
+    assert strict[3].position.tolist() == [0.2] and strict[3].effort.size == 0
 
 
 def test_estimate_messages_refuse_a_covariance_of_another_size():

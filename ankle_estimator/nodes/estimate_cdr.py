@@ -14,7 +14,7 @@ from typing import Tuple
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
@@ -37,7 +37,7 @@ class _Message:
     ``fields`` (``(message, i) -> None`` setters writing value ``_sentinel(i)``)."""
 
     def __init__(self, make, fields, stamped: bool = True):
-        self.template = serialize_message(make())
+        self.template = _wire_bytes(make())
         if self.template[:2] != _CDR_LE:   # pragma: no cover - a big-endian host
             raise RuntimeError('rclpy serializes big-endian CDR here; estimate_cdr writes '
                                'little-endian fields')
@@ -50,6 +50,18 @@ class _Message:
         marks = ([_STAMP.pack(*_SENTINEL_STAMP)] if stamped else []) + [
             _DOUBLE.pack(_sentinel(i)) for i in range(len(fields))]
         self.offsets = tuple(_unique_offset(data, mark) for mark in marks)
+
+
+def _wire_bytes(message) -> bytes:
+    """``message`` serialized as a publish sends it: ``serialize_message`` pads an empty
+    float64 sequence at the end (JointState.effort of the std message) to 8 bytes, 4 bytes more
+    than the message holds and than strict readers (rosbags) accept; those are dropped."""
+    data = serialize_message(message)
+    try:
+        shorter = deserialize_message(data[:-4], type(message)) == message
+    except Exception:   # noqa: BLE001 - the last 4 bytes are part of the message
+        shorter = False
+    return data[:-4] if shorter else data
 
 
 def _unique_offset(data: bytes, mark: bytes) -> int:
