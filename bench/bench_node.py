@@ -1,4 +1,4 @@
-"""Real-time benchmark of hybrid_node: sim_node at 1000 Hz beside the estimator node, measured.
+"""Real-time benchmark of sim_node and hybrid_node: sim_node at 1000 Hz beside the estimator node.
 
 For each variant in turn (default: ``hybrid`` = hybrid_node with the hybrid LSTM-UKF, ``ukf`` =
 hybrid_node with ``estimator:=ukf``, ``naive`` = bench/naive_node.py), in its own ROS domain:
@@ -15,17 +15,34 @@ ground truth, separate processes), and check from this process:
   /diagnostics, and, for hybrid_node, its whole per-sample processing and its own
   stamp-to-publish latency;
 * CPU use of sim_node, the estimator node and this checker (percent of one core, from
-  /proc/PID/stat over the run);
+  /proc/PID/stat over the run), and the estimator node's per IMU sample [us] (its CPU time
+  over the IMU samples this checker received in the same interval); variant ``floor``
+  (bench/floor_node.py) only receives the inputs: the executor's own cost;
+* sim_node's punctuality: the share of IMU samples received here within 1 ms of their stamp
+  (= their deadline) and, where sim_node reports it, within 1 ms after their deadline as
+  sim_node published them;
+* the machine's own punctuality during that run, measured beside it by bench/sleep_reference.py
+  (no ROS): a 1 kHz loop on absolute deadlines (the reference for sim_node) and the gaps of a
+  0.5 ms sleep loop (the reference for the latency target: p99 <= 2 ms, or where the gap's p99
+  exceeds 1 ms, <= twice that gap);
 * with ``--with-truth`` (sim_node then also publishes the ground truth, 6 topics instead of the
   4 sensor topics, and the checker subscribes to it): the ankle-angle RMSE against
   /ankle/ground_truth, a sanity check, not the accuracy figure.
+
+* ``--baseline DIR``: hybrid and ukf also run from the sources in DIR (another checkout, e.g.
+  main's: ``git archive main | tar -x -C DIR``, plus the built ``core/_native*.so``), in one
+  run with this checkout's: first node and sim_node both from DIR (the system as it was), then
+  the node from DIR beside this checkout's sim_node (the node compared on the same input),
+  then both from this checkout.
 
 Prints a Markdown table and writes it into ``--out`` (default docs/performance.md) as the
 section ``## hybrid_node at 1000 Hz`` (replacing that section, the rest of the file is kept).
 
     .venv/bin/python bench/bench_node.py [--duration 60] [--rate 1000] [--variants hybrid,ukf,naive]
+        [--baseline DIR]
 """
 import argparse
+import json
 import os
 import signal
 import struct
@@ -49,11 +66,13 @@ VARIANTS = {
     'hybrid': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=hybrid'],
     'ukf': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=ukf'],
     'naive': [sys.executable, str(ROOT / 'bench' / 'naive_node.py')],
+    'floor': [sys.executable, str(ROOT / 'bench' / 'floor_node.py')],
 }
 DESCRIPTION = {
     'hybrid': 'hybrid_node, hybrid LSTM-UKF (EventsExecutor)',
     'ukf': 'hybrid_node, `estimator:=ukf` (EventsExecutor)',
     'naive': 'naive node: SingleThreadedExecutor, filterpy UKF + torch LSTM step',
+    'floor': 'floor: the four inputs received, nothing done (bench/floor_node.py)',
 }
 
 
@@ -146,7 +165,14 @@ class Checker:
         return {}
 
 
-def run_variant(name: str, args, domain: int) -> dict:
+def _pct(values: np.ndarray, q: float) -> float:
+    """The ``q`` th percentile of ``values`` (NaN if there are none: the floor variant)."""
+    return float(np.percentile(values, q)) if len(values) else float('nan')
+
+
+def run_variant(name: str, args, domain: int, node_source=None, sim_source=None) -> dict:
+    """One run of variant ``name`` beside sim_node, each from this checkout or from the sources
+    in ``node_source`` / ``sim_source`` (a directory), with the sleep reference beside it."""
     import rclpy
     from rclpy.context import Context
     from ankle_estimator.ros.runtime import make_executor
@@ -154,7 +180,9 @@ def run_variant(name: str, args, domain: int) -> dict:
 
     # the child processes get the environment this script started with (the checker's own
     # Fast DDS profile below is not passed on: each node chooses its transport itself)
-    env = dict(START_ENV, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(START_ENV, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=str(node_source or ROOT))
+    sim_env = dict(env, PYTHONPATH=str(sim_source or ROOT))
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     use_large_dds_buffers()
     context = Context()
@@ -162,7 +190,7 @@ def run_variant(name: str, args, domain: int) -> dict:
     from ankle_estimator.nodes.hybrid_node import MSG_TYPES, TOPICS
     from ankle_estimator.contract import CASE_SENSORS
     from ankle_estimator.core.sync import SENSORS
-    used = CASE_SENSORS[args.input_case] if name != 'naive' else SENSORS
+    used = CASE_SENSORS[args.input_case] if name in ('hybrid', 'ukf') else SENSORS
     unused = [('/' + TOPICS[s], MSG_TYPES[s]) for s in SENSORS if s not in used]
     checker = Checker(context, args.with_truth, unused)
     executor = make_executor(checker.node, context=context)
@@ -170,10 +198,13 @@ def run_variant(name: str, args, domain: int) -> dict:
     logs = tempfile.TemporaryDirectory(prefix='bench_node_')
     node_log = open(Path(logs.name) / 'node.log', 'w+')
     sim_log = open(Path(logs.name) / 'sim.log', 'w+')
-    command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}'] if name != 'naive' else [])
+    command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}']
+                                if name in ('hybrid', 'ukf') else [])
     rt = ['chrt', '--fifo', str(args.realtime_priority)] if args.realtime_priority else []
     command = rt + command
-    node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT)
+    node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT,
+                            cwd=tempfile.gettempdir())     # the sources from PYTHONPATH only
+    reference = None
     try:
         while checker.node.count_publishers('/ankle/estimate') == 0 or \
                 checker.node.count_subscribers('/imu') < 2:
@@ -187,12 +218,15 @@ def run_variant(name: str, args, domain: int) -> dict:
              '-p', f'duration_s:={args.duration}', '-p', 'wait_for_subscribers:=1',
              '-p', f'seed:={args.seed}', '-p', f'speed_kmh:={args.speed}',
              '-p', f'publish_truth:={str(args.with_truth).lower()}'],
-            env=env, stdout=sim_log, stderr=subprocess.STDOUT)
+            env=sim_env, stdout=sim_log, stderr=subprocess.STDOUT, cwd=tempfile.gettempdir())
+        reference = subprocess.Popen(
+            [sys.executable, str(ROOT / 'bench' / 'sleep_reference.py'), str(args.duration),
+             str(args.rate)], stdout=subprocess.PIPE, text=True)
         while not checker.imu and sim.poll() is None:
             executor.spin_once(timeout_sec=0.01)
         t0 = time.monotonic()
         cpu0 = cpu1 = {'sim': cpu_seconds(sim.pid), 'node': cpu_seconds(node.pid),
-                       'checker': time.process_time()}
+                       'checker': time.process_time(), 'imu': len(checker.imu)}
         t1 = t0
         while sim.poll() is None:      # CPU over the run: the last reading before sim_node ends
             executor.spin_once(timeout_sec=0.05)
@@ -200,7 +234,7 @@ def run_variant(name: str, args, domain: int) -> dict:
                 continue
             try:
                 cpu1 = {'sim': cpu_seconds(sim.pid), 'node': cpu_seconds(node.pid),
-                        'checker': time.process_time()}
+                        'checker': time.process_time(), 'imu': len(checker.imu)}
                 t1 = time.monotonic()
             except (FileNotFoundError, ProcessLookupError):
                 break
@@ -211,9 +245,11 @@ def run_variant(name: str, args, domain: int) -> dict:
         node.send_signal(signal.SIGINT)
         node_rc = node.wait(timeout=20)
         sim_text = _tail(sim_log)
+        machine = json.loads(reference.communicate(timeout=args.duration + 60)[0])
     finally:
-        if node.poll() is None:
-            node.kill()
+        for proc in (node, reference):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
         node_log.close()
         sim_log.close()
         logs.cleanup()
@@ -221,11 +257,13 @@ def run_variant(name: str, args, domain: int) -> dict:
         checker.node.destroy_node()
         rclpy.shutdown(context=context)
     published = int(round(args.duration * args.rate))
-    sim_late = 'n/a'
+    sim_late, sim_on_time = 'n/a', 'n/a'
     for line in sim_text.splitlines():
         if 'published' in line and 'samples' in line:
             published = int(line.split('published')[1].split()[0])
-            sim_late = line.split('samples;')[-1].strip()
+            sim_late = line.split('samples;')[1].split(';')[0].strip()
+            if 'within 1 ms' in line:
+                sim_on_time = line.split('deadline:')[1].split('%')[0].strip()
     est_stamps = {s for s, _, _ in checker.estimates}
     latency_ms = np.array([(r - s) / 1e6 for s, r, _ in checker.estimates])
     imu_ms = np.array([(r - s) / 1e6 for s, r in checker.imu_receipt.items()])
@@ -234,16 +272,24 @@ def run_variant(name: str, args, domain: int) -> dict:
     err = [th - checker.truth[s] for s, _, th in checker.estimates if s in checker.truth]
     diag = checker.latest_values()
     wall = t1 - t0
+    gap_p99 = machine['gap_p99_ms']
+    bound = 2.0 if gap_p99 <= 1.0 else 2 * gap_p99
     return {
-        'variant': name, 'startup_s': startup_s, 'published': published, 'sim_late': sim_late,
+        'variant': name, 'node_source': 'baseline' if node_source else 'this',
+        'sim_source': 'baseline' if sim_source else 'this',
+        'startup_s': startup_s, 'published': published, 'sim_late': sim_late,
+        'sim_on_time': sim_on_time,
+        'imu_on_time_pct': 100 * float(np.sum(imu_ms <= 1.0)) / published,
+        **machine, 'latency_bound_ms': bound,
+        'latency_ok': 'yes' if _pct(latency_ms, 99) <= bound else 'no',
         'imu_received': len(checker.imu), 'estimates': len(checker.estimates),
         'missing': len(set(checker.imu) - est_stamps),
-        'latency_p50_ms': np.percentile(latency_ms, 50),
-        'latency_p99_ms': np.percentile(latency_ms, 99), 'latency_max_ms': latency_ms.max(),
-        'imu_p50_ms': np.percentile(imu_ms, 50), 'imu_p99_ms': np.percentile(imu_ms, 99),
-        'imu_max_ms': imu_ms.max(),
-        'added_p50_ms': np.percentile(added_ms, 50), 'added_p99_ms': np.percentile(added_ms, 99),
-        'added_max_ms': added_ms.max(),
+        'latency_p50_ms': _pct(latency_ms, 50),
+        'latency_p99_ms': _pct(latency_ms, 99), 'latency_max_ms': _pct(latency_ms, 100),
+        'imu_p50_ms': _pct(imu_ms, 50), 'imu_p99_ms': _pct(imu_ms, 99),
+        'imu_max_ms': _pct(imu_ms, 100),
+        'added_p50_ms': _pct(added_ms, 50), 'added_p99_ms': _pct(added_ms, 99),
+        'added_max_ms': _pct(added_ms, 100),
         'compute_p50_us': diag.get('compute_total_p50_us', 'n/a'),
         'compute_p99_us': diag.get('compute_total_p99_us', 'n/a'),
         'compute_max_us': diag.get('compute_total_max_us', 'n/a'),
@@ -253,6 +299,8 @@ def run_variant(name: str, args, domain: int) -> dict:
         'node_latency_p99_us': diag.get('latency_total_p99_us', 'n/a'),
         'cpu_sim': 100 * (cpu1['sim'] - cpu0['sim']) / wall,
         'cpu_node': 100 * (cpu1['node'] - cpu0['node']) / wall,
+        'cpu_node_per_sample_us': (1e6 * (cpu1['node'] - cpu0['node'])
+                                   / max(cpu1['imu'] - cpu0['imu'], 1)),
         'cpu_checker': 100 * (cpu1['checker'] - cpu0['checker']) / wall,
         'theta_rmse_deg': (float(np.degrees(np.sqrt(np.mean(np.square(err))))) if err
                            else float('nan')),
@@ -260,43 +308,56 @@ def run_variant(name: str, args, domain: int) -> dict:
     }
 
 
-def scheduler_stalls(seconds: float = 5.0, sleep_s: float = 0.0005) -> np.ndarray:
-    """Gaps [ms] between the wake-ups of a plain ``time.sleep(sleep_s)`` loop, no ROS: how long
-    this machine leaves a waiting process unscheduled, the floor under any latency figure."""
-    wake = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        time.sleep(sleep_s)
-        wake.append(time.monotonic())
-    return np.diff(wake) * 1e3
+def _column(r: dict) -> str:
+    if 'baseline' not in (r['node_source'], r['sim_source']):
+        return DESCRIPTION[r['variant']] + (', this checkout' if len(_column.sources) > 1 else '')
+    return (DESCRIPTION[r['variant']] + f'; node: {r["node_source"]}, sim_node: '
+            f'{r["sim_source"]}')
 
 
-def table(results, args, load, stalls) -> str:
-    p99, p999 = np.percentile(stalls, [99, 99.9])
+def table(results, args, load) -> str:
+    baseline = f' --baseline {args.baseline}' if args.baseline else ''
     lines = [
         SECTION, '',
         f'`bench/bench_node.py --duration {args.duration:g} --rate {args.rate:g} --input-case '
-        f'{args.input_case}` on this 2-core '
+        f'{args.input_case}{baseline}` on this 2-core '
         f'machine (load average before the run {load[0]:.2f}; other work shares the cores). '
-        'Each variant runs beside sim_node (separate processes; the four sensor topics of the '
+        'Each column runs beside sim_node (separate processes; the four sensor topics of the '
         f'contract{" and the ground truth" if args.with_truth else ""} at the rate), one after '
-        'the other, measured by a checker process.'
+        'the other, measured by a checker process; beside each, bench/sleep_reference.py measures '
+        'the machine itself (no ROS) in the same seconds.'
+        + (' "baseline" = run from another checkout (the code before this change), in the '
+           'same run.' if args.baseline else '')
         + (f' sim_node and the estimator node ran under `chrt --fifo {args.realtime_priority}`.'
-           if args.realtime_priority else '')
-        + f' The machine itself, before the run: a plain 0.5 ms sleep loop (no ROS) woke after '
-        f'gaps of p99 {p99:.2f} ms, p99.9 {p999:.1f} ms, max {stalls.max():.1f} ms.', '',
-        '| | target | ' + ' | '.join(DESCRIPTION[r['variant']] for r in results) + ' |',
+           if args.realtime_priority else ''), '',
+        '| | target | ' + ' | '.join(_column(r) for r in results) + ' |',
         '|---|---|' + '---|' * len(results),
     ]
-    targets = {'IMU samples without an estimate': '0',
-               'compute per sample p50 / p99 / max [us]': 'p99 <= 500',
-               'stamp to receipt of the estimate p50 / p99 / max [ms]': 'p99 <= 2'}
+    targets = {
+        'IMU samples without an estimate': '0',
+        'machine: 1 kHz sleep loop on absolute deadlines, wake-ups within 1 ms [%]': 'reference',
+        'sim_node: IMU samples published within 1 ms after their deadline [%]': '>= 99.5',
+        'estimator node CPU per IMU sample [us]': '<= half of the baseline',
+        'stamp to receipt of the estimate p50 / p99 / max [ms]':
+            'p99 <= 2, or <= 2 x the gap p99 where that exceeds 1 ms',
+        'start-up until subscribed and publishing [s]': '<= 0.5 (quiet machine)'}
     rows = [
+        ('machine: 1 kHz sleep loop on absolute deadlines, wake-ups within 1 ms [%]',
+         'deadline_on_time_pct', '{:.2f}'),
+        ('machine: lateness of those wake-ups p50 / p99 / max [ms]',
+         ('deadline_p50_ms', 'deadline_p99_ms', 'deadline_max_ms'), '{:.3f} / {:.2f} / {:.1f}'),
+        ('machine: 0.5 ms sleep loop, gaps between wake-ups p99 / p99.9 / max [ms]',
+         ('gap_p99_ms', 'gap_p999_ms', 'gap_max_ms'), '{:.2f} / {:.1f} / {:.1f}'),
         ('IMU samples published by sim_node', 'published', '{}'),
-        ('sim_node: timer ticks that came late', 'sim_late', '{}'),
+        ('sim_node: IMU samples published within 1 ms after their deadline [%]', 'sim_on_time',
+         '{}'),
+        ('sim_node: IMU samples received here within 1 ms of their stamp [%]', 'imu_on_time_pct',
+         '{:.2f}'),
+        ('sim_node: late wake-ups', 'sim_late', '{}'),
         ('IMU samples received by the checker', 'imu_received', '{}'),
         ('estimates received', 'estimates', '{}'),
         ('IMU samples without an estimate', 'missing', '{}'),
+        ('estimator node CPU per IMU sample [us]', 'cpu_node_per_sample_us', '{:.0f}'),
         ('compute per sample p50 / p99 / max [us]',
          ('compute_p50_us', 'compute_p99_us', 'compute_max_us'), '{} / {} / {}'),
         ('compute CPU time (thread) per sample p50 / p99 [us]',
@@ -305,6 +366,8 @@ def table(results, args, load, stalls) -> str:
         ('stamp to publish in the node p99 [us]', 'node_latency_p99_us', '{}'),
         ('stamp to receipt of the estimate p50 / p99 / max [ms]',
          ('latency_p50_ms', 'latency_p99_ms', 'latency_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
+        ('latency target of this run: p99 bound [ms], met', ('latency_bound_ms', 'latency_ok'),
+         '{:.2f}, {}'),
         ('of which upstream: stamp to receipt of the IMU sample itself p50 / p99 / max [ms]',
          ('imu_p50_ms', 'imu_p99_ms', 'imu_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
         ('of which the estimator node: IMU receipt to estimate receipt p50 / p99 / max [ms]',
@@ -312,7 +375,7 @@ def table(results, args, load, stalls) -> str:
         ('CPU estimator node [% of a core]', 'cpu_node', '{:.0f}'),
         ('CPU sim_node [% of a core]', 'cpu_sim', '{:.0f}'),
         ('CPU checker [% of a core]', 'cpu_checker', '{:.0f}'),
-        ('start-up until subscribed and publishing [s]', 'startup_s', '{:.1f}'),
+        ('start-up until subscribed and publishing [s]', 'startup_s', '{:.2f}'),
         ('exit code after SIGINT', 'node_exit', '{}'),
         ('load average (1 min) at the end of the run, incl. these processes', 'load_end', '{:.2f}'),
     ]
@@ -325,9 +388,14 @@ def table(results, args, load, stalls) -> str:
     lines += ['', 'Compute = the estimator step (naive: UKF + LSTM step), wall time and the '
               "thread's CPU time (which leaves out the time the process was not scheduled); "
               'processing = everything '
-              'hybrid_node does for a sample after its IMU message arrived (matching, step, three '
+              'hybrid_node does for a sample after its IMU message arrived (matching, step, five '
               'publishes). Latency is measured against the sample\'s header stamp, which sim_node '
-              'takes from the same system clock.', '']
+              'takes from the same system clock; sim_node publishes each sample at that stamp '
+              '(its deadline). Start-up: from starting the node\'s process (Python, imports, the '
+              'shipped model) until it subscribes to /imu and publishes /ankle/estimate. Floor = '
+              'bench/floor_node.py: the four input topics received, with callbacks that do '
+              'nothing, on the same executor: what rclpy and Fast DDS cost any Python node for '
+              'these inputs alone.', '']
     return '\n'.join(lines)
 
 
@@ -342,6 +410,8 @@ def main() -> int:
     parser.add_argument('--with-truth', action='store_true',
                         help='also publish and check the ground truth (angle RMSE)')
     parser.add_argument('--out', type=Path, default=ROOT / 'docs' / 'performance.md')
+    parser.add_argument('--baseline', type=Path, metavar='DIR',
+                        help='also run every variant from the sources in DIR (side by side)')
     parser.add_argument('--realtime-priority', type=int, default=0, metavar='N',
                         help='run sim_node and the estimator node under `chrt --fifo N` '
                              '(SCHED_FIFO, needs root or CAP_SYS_NICE); 0 = normal scheduling')
@@ -350,13 +420,21 @@ def main() -> int:
     unknown = [n for n in names if n not in VARIANTS]
     if unknown:
         parser.error(f'unknown variant(s) {", ".join(unknown)}; allowed: {", ".join(VARIANTS)}')
+    if args.baseline and not (args.baseline / 'ankle_estimator' / 'nodes').is_dir():
+        parser.error(f'--baseline {args.baseline}: not a checkout of this package')
     load = os.getloadavg()
-    stalls = scheduler_stalls()
+    sources = ([(args.baseline, args.baseline), (args.baseline, None), (None, None)]
+               if args.baseline else [(None, None)])
+    _column.sources = sources
     results = []
-    for i, name in enumerate(names):
-        print(f'{name}: {args.duration:g} s at {args.rate:g} Hz ...', flush=True)
-        results.append(run_variant(name, args, DOMAIN_BASE + i))
-    text = table(results, args, load, stalls)
+    for i, (name, (node_source, sim_source)) in enumerate(   # naive, floor: this checkout
+            (name, pair) for name in names
+            for pair in (sources if name in ('hybrid', 'ukf') else [(None, None)])):
+        print(f'{name} (node {"baseline" if node_source else "this"}, sim_node '
+              f'{"baseline" if sim_source else "this"}): {args.duration:g} s at '
+              f'{args.rate:g} Hz ...', flush=True)
+        results.append(run_variant(name, args, DOMAIN_BASE + i, node_source, sim_source))
+    text = table(results, args, load)
     write_section(args.out, text)
     print(text)
     return 0
