@@ -464,7 +464,10 @@ def test_sim_node_and_hybrid_node_track_ground_truth_through_a_force_sensor_drop
     fz_dropout_nrmse = np.sqrt(np.mean((fz - fz_true)[dropout] ** 2)) / np.ptp(fz_true[settled])
     # live: the fused readings depend on what arrived in time, so the runs vary (two shown)
     assert theta_nrmse < 0.024, theta_nrmse               # measured 0.0185, 0.0186
-    assert fz_nrmse < 0.0064, fz_nrmse                    # measured 0.0039, 0.0049
+    # with the sensor on F_z is the reading fused at the IMU's stamp: under load some arrive
+    # after the node's wait and the one before is fused (measured 0.0039, 0.0049 on a quiet
+    # machine; 0.0065-0.0070 in 3 of 8 runs at load average 10 with the threaded sim_node)
+    assert fz_nrmse < 0.009, fz_nrmse
     assert fz_dropout_nrmse < 0.030, fz_dropout_nrmse     # measured 0.0231, 0.0172
     assert np.all(np.isfinite(theta)) and np.all(np.isfinite(fz))
     states = [_statuses(m, ': grf')[0] for m in d['/diagnostics']]
