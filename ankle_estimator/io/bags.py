@@ -34,7 +34,9 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StorageP
 
 from ankle_estimator import contract as c
 from ankle_estimator.interface import Measurement, one_line
-from ankle_estimator.io.messages import TYPESTORE, DecodeError, decodable, decode, trial_rows
+from ankle_estimator.io.mcap_chunks import append_to_rosbags, read_fixed_size
+from ankle_estimator.io.messages import (TYPESTORE, DecodeError, decodable, decode, decode_rows,
+                                         trial_rows)
 
 #: Stamp of the first sample of a written bag [ns since the epoch] (2023-11-14T22:13:20Z), so
 #: that bags are reproducible and carry plausible wall-clock stamps.
@@ -180,6 +182,21 @@ class StreamWriter:
         self._writer.write(self.connections[name], int(log_ns), data)
         self.count += 1
 
+    def write_many(self, names: list, which: np.ndarray, log_ns: np.ndarray, payload: bytes,
+                   starts: np.ndarray) -> None:
+        """Append messages in this order: message ``k`` on topic ``names[which[k]]``, logged at
+        ``log_ns[k]`` [ns], its CDR bytes ``payload[starts[k]:starts[k + 1]]``; as whole MCAP
+        chunks when the storage allows it (:mod:`ankle_estimator.io.mcap_chunks`), else one by
+        one."""
+        ids = np.array([self.connections[n].id for n in names], np.int64)[which]
+        if not append_to_rosbags(self._writer, ids, np.asarray(log_ns, np.int64), payload,
+                                 starts):
+            data = memoryview(payload)
+            for k, (i, ts) in enumerate(zip(which.tolist(), log_ns.tolist())):
+                self.write(names[i], ts, data[starts[k]:starts[k + 1]])
+            return
+        self.count += len(which)
+
     def close(self) -> Path:
         self._writer.close()
         (self.partial / self.path.name).rename(self.path)
@@ -317,7 +334,9 @@ def _metadata(path: Path) -> dict:
     """``rosbag2_bagfile_information`` of the folder ``path``'s metadata.yaml."""
     import yaml
     try:
-        meta = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)    # libyaml's: 10x faster
+        meta = yaml.load((path / 'metadata.yaml').read_text(), Loader=loader)
+        meta = meta['rosbag2_bagfile_information']
         if not isinstance(meta, dict):
             raise TypeError('not a mapping')
         return meta
@@ -368,6 +387,10 @@ def read_sensor_bag(path, namespace: str = '', truth: bool = True,
               for t in c.SENSOR_TOPICS + (c.TRUTH_TOPICS if truth else ())}
     files = _storage_files(path, kind)
     present = [f for f in files if f.is_file()]
+    fast = _read_fixed_layouts(path, kind, files, wanted)
+    if fast is not None:
+        topics, ignored, custom = fast
+        return BagData(str(path), _series(topics), sorted(ignored), custom, False, {})
     try:
         if len(present) < len(files):
             raise FileNotFoundError('a storage file is missing')
@@ -389,7 +412,8 @@ def read_sensor_bag(path, namespace: str = '', truth: bool = True,
     if not any(msgs for msgs, _ in raw.values()):
         raise BagError(f'{path}: no decodable contract message in the bag')
     try:
-        topics = _series(raw)
+        topics = _series({topic: (decode(topic, msgs), np.asarray(logs, np.int64))
+                          for topic, (msgs, logs) in raw.items() if msgs})
     except DecodeError as err:
         raise BagError(f'{path}: {err}') from None
     return BagData(str(path), topics, sorted(ignored), custom, truncated, undecodable)
@@ -523,13 +547,45 @@ def _drop_undecodable(path: Path, raw: dict) -> dict:
     return skipped
 
 
-def _series(raw: dict) -> dict:
+def _read_fixed_layouts(path: Path, kind: str, files: list, wanted: dict):
+    """The fast path of :func:`read_sensor_bag` for a rosbag2 folder of MCAP files whose
+    contract topics each have one fixed message layout (what recorders of the contract's
+    publishers write): ``({topic: (decoded columns, log_ns)}, ignored topics, custom data)``,
+    or None when anything does not fit (then the per-message path reads the bag and reports
+    what is wrong with it)."""
+    if kind != 'folder' or not files or not all(f.suffix == '.mcap' and f.is_file()
+                                                 for f in files):
+        return None
+    types = {name: c.TOPIC_TYPES[topic] for name, topic in wanted.items()}
+    parts, ignored = {}, set()
+    for file in files:
+        found = read_fixed_size(file, types)
+        if found is None:
+            return None
+        topics, others = found
+        ignored |= others
+        for name, (rows, log_ns) in topics.items():
+            parts.setdefault(wanted[name], []).append((rows, log_ns))
+    decoded = {}
+    for topic, found in parts.items():
+        if len({rows.shape[1] for rows, _ in found}) != 1:
+            return None
+        log_ns = np.concatenate([t for _, t in found])
+        order = np.argsort(log_ns, kind='stable')      # the files' messages merged by log time
+        values = decode_rows(topic, np.concatenate([r for r, _ in found])[order])
+        if values is None:
+            return None
+        decoded[topic] = (values, log_ns[order])
+    if not decoded:
+        return None
+    return decoded, ignored, dict(_metadata(path).get('custom_data') or {})
+
+
+def _series(decoded: dict) -> dict:
+    """{topic: (decoded columns, log_ns)} -> {topic: Series sorted by stamp} (EMG stamped)."""
     topics = {}
-    for topic, (msgs, logs) in raw.items():
-        if not msgs:
-            continue
-        values = decode(topic, msgs)
-        log_ns = np.asarray(logs, np.int64)
+    for topic, (values, log_ns) in decoded.items():
+        values = dict(values)
         stamp_ns = values.pop('stamp_ns', None)
         topics[topic] = (stamp_ns, log_ns, values)
     if c.EMG in topics:

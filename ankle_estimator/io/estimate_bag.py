@@ -141,34 +141,55 @@ def write_estimate_bag(out: Path, series: EstimateSeries, diagnostics: list, typ
     """
     columns = _columns(series)
     topics = {_name(t, namespace): OUTPUT_TYPES[t] for t in OUTPUT_TYPES}
-    packed = []
-    for topic, template in _templates(typestore).items():
+    names, rows = [], []
+    for topic, template in _templates(typestore).items():   # in the node's publishing order
         layout = FixedLayout(typestore, OUTPUT_TYPES[topic], template)
-        packed.append((_name(topic, namespace), layout.pack(len(series), columns[topic])))
-    log_times = series.log_time_ns.tolist()
-    rows = [(topic, memoryview(r.tobytes()), r.shape[1]) for topic, r in packed]
-    diagnostics_at = {}
-    for record in diagnostics:
-        diagnostics_at.setdefault(record.index, []).append(record)
-    diagnostics_type = OUTPUT_TYPES[DIAGNOSTICS_TOPIC]
+        names.append(_name(topic, namespace))
+        rows.append(layout.pack(len(series), columns[topic]))
+    names.append(DIAGNOSTICS_TOPIC)
+    diagnostics = sorted(diagnostics, key=lambda record: record.index)
+    extra = [typestore.serialize_cdr(_diagnostic_array(typestore, series, record, hardware_id),
+                                     OUTPUT_TYPES[DIAGNOSTICS_TOPIC]) for record in diagnostics]
+    which, log_ns, payload, starts = _interleave(
+        np.hstack(rows) if rows else np.zeros((0, 0), np.uint8), [r.shape[1] for r in rows],
+        series.log_time_ns, [r.index for r in diagnostics], extra)
     writer = None
     try:
         writer = StreamWriter(out)
-        write = writer.write
         for topic, msgtype in topics.items():
             writer.add_topic(topic, msgtype, OUTPUT_QOS)
-        for i, log_time in enumerate(log_times):
-            for topic, data, size in rows:   # in the node's publishing order
-                write(topic, log_time, data[i * size:(i + 1) * size])
-            for record in diagnostics_at.get(i, ()):
-                msg = _diagnostic_array(typestore, series, record, hardware_id)
-                write(DIAGNOSTICS_TOPIC, log_time, typestore.serialize_cdr(msg, diagnostics_type))
+        writer.write_many(names, which, log_ns, payload, starts)
         return writer.close()
     except BaseException:
         if writer is not None:     # our own partial bag: nothing that looks complete stays
             writer.abort()
             shutil.rmtree(writer.partial, ignore_errors=True)
         raise
+
+
+def _interleave(block: np.ndarray, sizes: list, log_ns: np.ndarray, extra_at: list,
+                extra: list) -> tuple:
+    """The messages of every estimate in publishing order: row ``i`` of ``block`` (one message
+    of each size in ``sizes``), then the ``extra`` messages published with estimate
+    ``extra_at`` (sorted); all logged at ``log_ns[i]``. Returns (which, log_ns, payload,
+    starts) for :meth:`~ankle_estimator.io.bags.StreamWriter.write_many` (``which``: the
+    position in ``sizes``, ``len(sizes)`` for an extra message)."""
+    n, k = len(block), len(sizes)
+    which = np.tile(np.arange(k), n)
+    length = np.tile(np.asarray(sizes, np.int64), n)
+    times = np.repeat(np.asarray(log_ns, np.int64), k)
+    at = np.asarray(extra_at, np.int64)
+    which = np.insert(which, (at + 1) * k, k)
+    length = np.insert(length, (at + 1) * k, [len(m) for m in extra])
+    times = np.insert(times, (at + 1) * k, np.asarray(log_ns, np.int64)[at])
+    pieces, done = [], 0
+    for i, message in zip(at.tolist(), extra):
+        pieces += [block[done:i + 1].tobytes(), bytes(message)]
+        done = i + 1
+    pieces.append(block[done:].tobytes())
+    starts = np.zeros(len(which) + 1, np.int64)
+    np.cumsum(length, out=starts[1:])
+    return which, times, b''.join(pieces), starts
 
 
 def read_estimates(path, namespace: str = '', remap: Optional[dict] = None) -> Optional[dict]:

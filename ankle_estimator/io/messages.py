@@ -249,18 +249,27 @@ def decode(topic: str, raw: list) -> dict:
     if not raw:
         empty = {k: np.zeros((0, len(c.EMG_MUSCLES)) if k == 'data' else 0) for k in FIELDS[topic]}
         return empty if topic == c.EMG else {'stamp_ns': np.zeros(0, np.int64), **empty}
-    first = TYPESTORE.deserialize_cdr(bytes(raw[0]), msgtype)
     sizes = {len(m) for m in raw}
     if len(sizes) == 1:
-        try:
-            layout = FixedLayout(TYPESTORE, msgtype, first)
-        except LayoutError:
-            layout = None
-        if layout is not None:
-            rows = rows_of(raw, sizes.pop())
-            if layout.matches(rows):
-                return _decode_rows(topic, layout, rows, first)
+        values = decode_rows(topic, rows_of(raw, sizes.pop()))
+        if values is not None:
+            return values
     return _decode_each(topic, raw)
+
+
+def decode_rows(topic: str, rows: np.ndarray):
+    """:func:`decode` of messages given as an ``(n, size)`` uint8 array (n >= 1), when all of
+    them have the layout of the first (vectorized); None otherwise (or when the first does
+    not deserialize)."""
+    msgtype = c.TOPIC_TYPES[topic]
+    first = _deserialize(rows[0], msgtype)
+    if isinstance(first, str):
+        return None
+    try:
+        layout = FixedLayout(TYPESTORE, msgtype, first)
+    except LayoutError:
+        return None
+    return _decode_rows(topic, layout, rows, first) if layout.matches(rows) else None
 
 
 def _objects(items) -> np.ndarray:
