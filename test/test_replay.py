@@ -370,16 +370,18 @@ def test_truncated_mcap_is_replayed_up_to_the_break_with_a_warning(tmp_path, cap
 
 
 def test_interrupted_write_leaves_nothing(own_bag, tmp_path, monkeypatch):
+    """Ctrl-C while the output's chunks are written."""
+    from ankle_estimator.io import mcap_chunks
     calls = {'n': 0}
-    real = estimate_bag.StreamWriter.write
+    real = mcap_chunks.chunk_record
 
-    def write(self, *args):
+    def chunk_record(*args):
         calls['n'] += 1
-        if calls['n'] == 500:
+        if calls['n'] == 1:
             raise KeyboardInterrupt
-        return real(self, *args)
+        return real(*args)
 
-    monkeypatch.setattr(estimate_bag.StreamWriter, 'write', write)
+    monkeypatch.setattr(mcap_chunks, 'chunk_record', chunk_record)
     with pytest.raises(KeyboardInterrupt):
         replay(own_bag, tmp_path / 'out', estimator='ukf', progress=False)
     assert list(tmp_path.iterdir()) == []
@@ -541,3 +543,26 @@ def test_remapped_topic_names_and_the_score_against_the_truth(own_bag, baseline,
     with pytest.raises(SystemExit) as exit_:
         main([str(theirs), str(tmp_path / 'out3'), '-r', '/a:=/b'])
     assert exit_.value.code == 2 and 'exactly one side must be a contract topic' in capsys.readouterr().err
+
+
+def test_one_prepared_bag_replays_like_fresh_ones(trial, own_bag):
+    """ankle_eval prepares a bag once (ReplayInput) for all its runs: every run, in any order,
+    gives what a replay of the bag alone gives (the prepared lists are not consumed)."""
+    from ankle_estimator.io.bags import read_sensor_bag
+    from ankle_estimator.replay.pipeline import (ReplayInput, bag_sensors, build_estimator,
+                                                 node_config, replay_bagdata)
+    bag = read_sensor_bag(own_bag, truth=False)
+    prepared = ReplayInput(bag)
+    runs = [('ukf', None), ('hybrid', 'auto'), ('hybrid', 'imu_grf'), ('ukf', 'III'),
+            ('ukf', None)]
+    for name, case in runs:
+        config = node_config(name, case)
+        results = [replay_bagdata(source, build_estimator(config, None, bag_sensors(bag)), config)
+                   for source in (prepared, bag)]
+        a, b = (r.series for r in results)
+        assert len(a) > 0.9 * trial.n
+        for field in ('stamp_sec', 'stamp_nanosec', 'theta', 'grf_z', 'covariance'):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), (name, case, field)
+        assert results[0].counters == results[1].counters
+        assert [d.statuses for d in results[0].diagnostics] == \
+            [d.statuses for d in results[1].diagnostics]

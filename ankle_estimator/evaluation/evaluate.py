@@ -257,7 +257,7 @@ def _score(truth_theta, truth_grf, est_theta, est_grf, std_theta, std_grf, score
 def score_bag(job: Job) -> BagResult:
     """Replay ``job.path`` with every run of the job and score each trial against the truth."""
     from ankle_estimator.io.bags import BagError, align_to_imu, read_sensor_bag
-    from ankle_estimator.replay.pipeline import ReplayError, replay_bagdata
+    from ankle_estimator.replay.pipeline import ReplayError, ReplayInput, replay_bagdata
 
     start = time.perf_counter()
     out = BagResult(job.path)
@@ -299,6 +299,7 @@ def score_bag(job: Job) -> BagResult:
         units.append((k, info, (stamp_ns >= lo) & (stamp_ns < hi),
                       stamp_ns >= first_ns + int(warmup_s * 1e9)))
     main_case = bag_case if job.main_case == AUTO_CASE else job.main_case
+    prepared = None     # the bag as the node pipeline takes it: once for all runs
     for label, name, case, calibration in job.runs:
         case = bag_case if case == AUTO_CASE else case
         if name == RECORDED:
@@ -321,7 +322,8 @@ def score_bag(job: Job) -> BagResult:
             out.warnings.append(f'{label} (case {case}) not scored: {err}')
             continue
         try:
-            result = replay_bagdata(bag, est, config)
+            prepared = prepared or ReplayInput(bag)
+            result = replay_bagdata(prepared, est, config)
         except ReplayError as err:
             out.warnings.append(f'{label} (case {case}) not scored on {job.path}: {err}')
             continue

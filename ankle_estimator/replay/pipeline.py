@@ -400,38 +400,60 @@ def stamp_seconds(stamp_ns: np.ndarray) -> np.ndarray:
 MATCH_MODES = ('stamp', 'log')
 
 
-def replay_bagdata(bag: BagData, estimator, config: NodeConfig, progress: bool = False,
+class ReplayInput:
+    """The sensor messages of a bag as :class:`NodePipeline` takes them (Python lists, the
+    event order per set of enabled sensors), prepared once for any number of replays of the
+    bag (``ankle_eval`` replays every bag with several estimators and input cases)."""
+
+    def __init__(self, bag: BagData):
+        self.bag = bag
+        imu = bag.imu
+        if imu is None or not len(imu):
+            raise ReplayError(f'{bag.path}: no {c.IMU} messages, nothing to step the estimator on')
+        frames = lambda s: s.values['frame_id'].tolist() if 'frame_id' in s.values else None  # noqa: E731
+        self.imu = imu.stamp_ns, imu.log_ns, imu['gyro_y'].tolist(), imu['acc_z'].tolist(), \
+            frames(imu)
+        self.values = {}
+        grf = bag.get(c.GRF)
+        if grf is not None:
+            self.values[_GRF] = 'grf', stamp_seconds(grf.stamp_ns).tolist(), list(zip(
+                grf['force_z'].tolist(), grf['force_x'].tolist(), grf['torque_y'].tolist())), \
+                frames(grf)
+        knee = bag.get(c.KNEE)
+        if knee is not None:
+            self.values[_KNEE] = 'knee', stamp_seconds(knee.stamp_ns).tolist(), \
+                knee['joint_state'].tolist(), None
+        emg = bag.get(c.EMG)
+        if emg is not None:     # no header: stamped by its arrival (log) time, as in the node
+            self.values[_EMG] = 'emg', None, emg['values'].tolist(), None
+        self._events = {}
+
+    def events(self, sensors) -> tuple:
+        """(kind, index, log_ns) lists of :func:`_events` for the enabled ``sensors``."""
+        key = tuple(sorted(sensors))
+        if key not in self._events:
+            kinds, index, logs = _events(self.bag, sensors)
+            self._events[key] = kinds.tolist(), index.tolist(), logs.tolist()
+        return self._events[key]
+
+
+def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
                    match: str = 'stamp') -> ReplayResult:
-    """Run ``estimator`` (reset first) over the sensor topics of ``bag`` as the node would;
-    ``match``: 'stamp' or 'log' (module doc)."""
+    """Run ``estimator`` (reset first) over the sensor topics of ``bag`` (a BagData or its
+    :class:`ReplayInput`) as the node would; ``match``: 'stamp' or 'log' (module doc)."""
     if match not in MATCH_MODES:
         raise ValueError(f'match {match!r}; allowed: {", ".join(MATCH_MODES)}')
-    imu = bag.imu
-    if imu is None or not len(imu):
-        raise ReplayError(f'{bag.path}: no {c.IMU} messages, nothing to step the estimator on')
+    prepared = bag if isinstance(bag, ReplayInput) else ReplayInput(bag)
     estimator.reset()
-    frames = lambda s: s.values['frame_id'].tolist() if 'frame_id' in s.values else None  # noqa: E731
-    pipe = NodePipeline(estimator, config, imu.stamp_ns, imu.log_ns, imu['gyro_y'].tolist(),
-                        imu['acc_z'].tolist(), frames(imu))
-    values = {}
-    grf = bag.get(c.GRF)
-    if grf is not None:
-        values[_GRF] = 'grf', stamp_seconds(grf.stamp_ns).tolist(), list(zip(
-            grf['force_z'].tolist(), grf['force_x'].tolist(), grf['torque_y'].tolist())), frames(grf)
-    knee = bag.get(c.KNEE)
-    if knee is not None:
-        values[_KNEE] = 'knee', stamp_seconds(knee.stamp_ns).tolist(), knee['joint_state'].tolist(), None
-    emg = bag.get(c.EMG)
-    if emg is not None:     # no header: stamped by its arrival (log) time, as in the node
-        values[_EMG] = 'emg', None, emg['values'].tolist(), None
-    kinds, index, logs = _events(bag, config.sync.enabled)
-    bar = _progress_bar(len(imu), progress)
+    pipe = NodePipeline(estimator, config, *prepared.imu)
+    bar = _progress_bar(len(prepared.imu[0]), progress)
     try:
         run = pipe.run_by_stamp if match == 'stamp' else pipe.run
-        run((kinds.tolist(), index.tolist(), logs.tolist()), values, bar)
+        run(prepared.events(config.sync.enabled), prepared.values, bar)
     finally:
         if bar is not None:
             bar.close()
+    imu = prepared.bag.imu
     return ReplayResult(_series(pipe.rows, imu), np.array([i for i, _ in pipe.rows], np.int64),
                         pipe.diagnostics, pipe.counters, pipe.assembler.report())
 
