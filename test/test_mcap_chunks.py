@@ -81,6 +81,10 @@ def test_fast_read_equals_the_per_message_read(trial, tmp_path, kind):
     for file in sorted(bag.glob('*.mcap')):     # the fast path is taken, not only the fallback
         types = {bags.topic_name(t, ns): m for t, m in TYPES.items()}
         assert mcap_chunks.read_fixed_size(file, types) is not None
+    wanted = {bags.topic_name(t, ns): t for t in TYPES}
+    files = [bag / name for name in yaml.safe_load((bag / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']['relative_file_paths']]
+    assert bags._read_fixed_layouts(bag, 'folder', files, wanted) is not None
     for truth in (False, True):
         _assert_same_bag(read_sensor_bag(bag, namespace=ns, truth=truth),
                          _per_message(bag, namespace=ns, truth=truth))
@@ -163,6 +167,17 @@ def test_chunk_written_estimates_decode_as_the_message_by_message_bag(trial, tmp
         bags.append_to_rosbags = saved
     assert _decoded(fast) == _decoded(slow)
     assert len(_decoded(fast)[1]) == 5 * len(result.series) + len(result.diagnostics)
+    # the message indexes point at the messages (readers that seek by them, as ours)
+    types = {('/ns' if t != estimate_bag.DIAGNOSTICS_TOPIC else '') + t: m
+             for t, m in estimate_bag.OUTPUT_TYPES.items() if t != estimate_bag.DIAGNOSTICS_TOPIC}
+    indexed, _ = mcap_chunks.read_fixed_size(fast / 'fast.mcap', types)
+    assert set(indexed) == set(types)
+    for topic, (rows, log_ns) in indexed.items():
+        assert len(rows) == len(result.series)
+        assert np.array_equal(log_ns, result.series.log_time_ns)
+        last = TYPESTORE.deserialize_cdr(rows[-1].tobytes(), types[topic])
+        if topic != '/ns' + estimate_bag.COVARIANCE_TOPIC:     # (header-less)
+            assert last.header.stamp.sec == result.series.stamp_sec[-1]
     with open(fast / 'fast.mcap', 'rb') as f:       # a valid MCAP for the mcap package too
         reader = make_reader(f)
         n = sum(1 for _ in reader.iter_messages())
