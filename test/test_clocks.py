@@ -174,5 +174,20 @@ def test_the_node_estimates_a_publisher_whose_stamps_are_3_s_ahead(walk):
     offset = float(status['imu'][2]['clock_offset_s'])
     assert np.median(sent[-WINDOW:]) - 0.02 < offset < np.median(sent[-WINDOW:]), (offset, sent[-5:])
     assert int(status['imu'][2]['rejected']) == 0
-    latency = float(status['estimator'][2]['latency_total_p50_us'])
-    assert math.isfinite(latency) and latency < 50_000
+    # the node's latency figure is on its own clock (stamp_latency_ns, tested below); how large
+    # it is here depends on the load of the process that spins node and publisher alike (under
+    # 50 ms on a quiet machine, the 100 ms top of its histogram in a fresh-clone run at load 6)
+    assert math.isfinite(float(status['estimator'][2]['latency_total_p50_us']))
+
+
+def test_latency_of_stamps_on_another_clock_is_taken_on_the_node_clock():
+    """stamp_latency_ns moves stamps of a device clock (offset beyond OTHER_CLOCK_S) onto the
+    node's clock by the estimated offset; a stamp on the node's clock is taken as it is."""
+    from ankle_estimator.nodes.timing import OTHER_CLOCK_S, stamp_latency_ns
+    now = 10**12
+    assert stamp_latency_ns(now, now - 2_000_000, None) == 2_000_000
+    assert stamp_latency_ns(now, now - 2_000_000, 0.5 * OTHER_CLOCK_S) == 2_000_000
+    ahead = now + 3_000_000_000 - 2_000_000          # 3 s ahead, 2 ms since it was received
+    assert stamp_latency_ns(now, ahead, 3.0) == 2_000_000
+    assert stamp_latency_ns(now, now - 3_000_000_000 - 2_000_000, -3.0) == 2_000_000
+    assert stamp_latency_ns(now, ahead, None) == 0     # never negative
