@@ -32,6 +32,9 @@ METRICS = (('ankle_nrmse_offset_free', 'θ offset-free'), ('ankle_nrmse', 'θ ra
 ESTIMATORS = ('ukf', 'lstm', 'hybrid')
 LABELS = {'ukf': 'UKF', 'lstm': 'LSTM', 'hybrid': 'hybrid'}
 BEGIN, END = '<!-- real_data.py: begin -->', '<!-- real_data.py: end -->'
+#: ankle_eval's options of the protocol (the module docstring): the second half of each bag
+#: without the force sensor, the simulator's sensor noise on the sensor topics.
+PROTOCOL = ['--grf-dropout', '0.5:1', '--sensor-noise', '1']
 
 
 def import_bags(real: Path, out: Path) -> Path:
@@ -46,8 +49,7 @@ def evaluate(bags: list, out: Path, estimators, cases, model=None) -> list:
     """Per-trial score rows of ``ankle_eval`` on ``bags``."""
     from ankle_estimator.evaluation import evaluate as ev
     argv = [str(b) for b in bags] + ['--estimators', *estimators, '--cases', *cases,
-                                     '--grf-dropout', '0.5:1', '--sensor-noise', '1', '--out', str(out),
-                                     '--no-progress']
+                                     *PROTOCOL, '--out', str(out), '--no-progress']
     if model:
         argv += ['--model', str(model)]
     ev.evaluate(ev.parse_args(argv), 'ankle_eval ' + shlex.join(argv))

@@ -413,3 +413,26 @@ def test_remapped_bag_and_recorded_estimates_are_scored(tmp_path):
         assert by[ev.RECORDED][key] == pytest.approx(by['ukf'][key], rel=1e-9, nan_ok=True), key
     missing = ev.score_bag(ev.Job(str(bag), runs[1:]))
     assert not missing.scores and 'nothing recorded to score' in missing.warnings[0]
+
+
+def test_a_calibration_file_scores_as_the_walk_it_was_fitted_on(evaluated, tmp_path):
+    """A run's calibration may be a calibration file as well as a walk (bench/calibration_transfer.py
+    compares calibrations that way): the file fitted on a walk scores exactly as the walk; a
+    broken file is a one-line warning, the other runs still scored."""
+    from ankle_estimator.replay.pipeline import calibration_from_bag, node_config
+    root, _ = evaluated
+    walk = root / 'set' / 'calibration' / 's00_calibration'
+    saved = calibration_from_bag(walk, node_config('hybrid', 'IV')).save(tmp_path / 'cal.json')
+    broken = tmp_path / 'broken.json'
+    broken.write_text('{"format": "something else"}')
+    runs = [(label, 'hybrid', 'IV', str(cal)) for label, cal in
+            (('walk', walk), ('file', saved), ('broken', broken))]
+    result = ev.score_bag(ev.Job(str(root / 'set' / 's00_walk_3.0kmh_t1'), runs))
+    by = {r['estimator']: r for r in result.scores}
+    assert set(by) == {'walk', 'file'}
+    assert by['file']['ankle_nrmse'] == by['walk']['ankle_nrmse']
+    assert by['file']['grf_nrmse_dropout'] == by['walk']['grf_nrmse_dropout'] or \
+        math.isnan(by['walk']['grf_nrmse_dropout'])
+    [warning] = result.warnings
+    assert warning.startswith('broken (case IV) not scored:') and 'not an ankle_estimator calibration' \
+        in warning and '\n' not in warning

@@ -192,20 +192,24 @@ _ESTIMATORS = {}    # (name, case, calibration, model, mass) -> (estimator, conf
 
 def _estimator(name: str, case: str, calibration: Optional[str], model: Optional[str] = None,
                body_mass_kg: Optional[float] = None):
-    """The node's estimator (cached per worker process), calibrated on the walk ``calibration``;
+    """The node's estimator (cached per worker process), calibrated on the walk ``calibration``
+    (or with the calibration file ``calibration``);
     ``model``: the LSTM of lstm and hybrid (None: the shipped default of ``case``);
     ``body_mass_kg``: the user's mass as configured on the node (None: estimated online)."""
+    from ankle_estimator.core.calibration import Calibration, CalibrationError
     from ankle_estimator.replay.pipeline import (ReplayError, build_estimator, calibration_from_bag,
-                                                 node_config)
+                                                 is_bag_path, node_config)
     model = model if name in ('lstm', 'hybrid') else None
     key = (name, case, calibration, model, body_mass_kg)
     if key not in _ESTIMATORS:
         config = node_config(name, case, model, body_mass_kg=body_mass_kg)
         try:
-            cal = calibration_from_bag(calibration, config) if calibration else None
+            cal = None if not calibration else (
+                calibration_from_bag(calibration, config) if is_bag_path(calibration)
+                else Calibration.load(calibration))
             _ESTIMATORS[key] = (build_estimator(config, cal), config)
-        except ReplayError as err:
-            _ESTIMATORS[key] = err      # do not retry on every bag
+        except (ReplayError, CalibrationError) as err:
+            _ESTIMATORS[key] = ReplayError(str(err))      # do not retry on every bag
         torch = sys.modules.get('torch')
         if torch is not None:
             torch.set_num_threads(1)    # one core per worker process

@@ -491,21 +491,28 @@ def is_bag_path(path) -> bool:
         path.suffix in ('.mcap', '.db3') or (path.is_dir() and any(path.glob('*.mcap')))
 
 
-def calibration_from_bag(path, config: NodeConfig, namespace: str = '', remap=None):
-    """Per-user calibration of ``config``'s estimator from the calibration walk ``path`` (a bag
-    with the ground-truth topics): the walk goes through the node's pipeline, the truth serves
-    as the reference (:func:`ankle_estimator.core.calibration.calibrate`)."""
-    from ankle_estimator.core.calibration import calibrate
+def calibration_walk(path, config: NodeConfig, namespace: str = '', remap=None):
+    """The calibration walk ``path`` (a bag with the ground-truth topics) through the node's
+    pipeline: (bag, the Measurements the estimator gets, the reference angle [rad] and F_z [N]
+    at those samples)."""
     bag = read_input(path, namespace, remap, truth=True, what='calibration walk: ')
     if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
         raise ReplayError(f'{path}: a calibration walk needs {c.ANKLE_TRUTH} and {c.GRF_TRUTH}')
     recorder = _MeasurementRecorder()
     index = replay_bagdata(bag, recorder, config).imu_index
     truth = align_to_imu(bag).values
+    return bag, recorder.measurements, truth['theta'][index], truth['grf_z_true'][index]
+
+
+def calibration_from_bag(path, config: NodeConfig, namespace: str = '', remap=None):
+    """Per-user calibration of ``config``'s estimator from the calibration walk ``path``
+    (:func:`calibration_walk`), the truth serving as the reference
+    (:func:`ankle_estimator.core.calibration.calibrate`)."""
+    from ankle_estimator.core.calibration import calibrate
+    bag, measurements, truth_theta, truth_grf = calibration_walk(path, config, namespace, remap)
     make = lambda cal: build_estimator(config, cal, bag_sensors(bag))   # noqa: E731
     try:
-        return calibrate(make, recorder.measurements, truth['theta'][index],
-                         truth['grf_z_true'][index], source=str(path))
+        return calibrate(make, measurements, truth_theta, truth_grf, source=str(path))
     except ValueError as err:
         raise ReplayError(one_line(err)) from None
 
