@@ -116,6 +116,13 @@ def per_trial_check(rows: list) -> str:
     return f'hybrid θ offset-free ≤ UKF on {len(pairs) - worse} of {len(pairs)} trials'
 
 
+def write_block(doc: Path, text: str, begin: str = BEGIN, end: str = END) -> None:
+    """Replace what is between the markers ``begin`` and ``end`` of ``doc`` by ``text``."""
+    old = doc.read_text()
+    a, b = old.index(begin) + len(begin), old.index(end)
+    doc.write_text(old[:a] + '\n' + text + old[b:])
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--real', default=str(ROOT.parent / 'shared' / 'real-gait'))
@@ -141,10 +148,7 @@ def main():
         per_trial_check(tuned) + '.', ''])
     print(text)
     if args.write_doc:
-        doc = Path(args.write_doc)
-        old = doc.read_text()
-        a, b = old.index(BEGIN) + len(BEGIN), old.index(END)
-        doc.write_text(old[:a] + '\n' + text + old[b:])
+        write_block(Path(args.write_doc), text)
 
 
 if __name__ == '__main__':
