@@ -5,15 +5,16 @@ each of the person's OTHER trials (other speeds), never on the calibration walk 
 Calibrations compared (each fitted on the calibration walk alone):
 
 * ``uncalibrated`` -- the hybrid without a calibration;
-* ``offset`` -- the shipped calibration (``calibration_from_bag``, as ``ankle_calibrate``):
-  one constant angle offset, the body mass, the variance scales;
-* ``LSTM offset`` -- the same with the offset measured where it is applied: the mean of
-  (reference - the LSTM's angle) over the walk after the LSTM's first LSTM_SETTLE_S, instead of
-  (reference - the hybrid's output);
+* ``output offset`` -- the calibration before this bench (``calibration_from_bag(...,
+  offset_on_lstm=False)``): one constant angle offset, the mean of (reference - the hybrid's
+  output), the body mass, the variance scales;
+* ``offset`` -- the shipped calibration (``calibration_from_bag``, as ``ankle_calibrate``): the
+  same with the offset measured where it is applied, the mean of (reference - the LSTM's
+  angle) after the LSTM's first ``LSTM_SETTLE_S``;
 * candidates: the shipped LSTM of the case with its angle output changed, written as a model
   file, and the shipped calibration fitted on top of it (so the offset is refitted with it):
 
-  - ``offset (model file)`` -- the control: the shipped weights unchanged. A hybrid given a
+  - ``offset (model file)`` -- the control: the shipped weights unchanged, as ``offset``. A hybrid given a
     model file takes that model for both pseudo-measurements (F_z too, not the shipped F_z
     model), so the candidates compare with this line, not with ``offset``;
   - ``scale`` -- the LSTM's angle times a (about the walk's mean: theta' = a theta + (1-a)
@@ -46,9 +47,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from real_data import PROTOCOL, ROOT, import_bags, sidecar, write_block  # noqa: E402
 
+from ankle_estimator.core.calibration import LSTM_SETTLE_S  # noqa: E402
+
 CANDIDATES = ('offset (model file)', 'scale', 'head refit')
-LABELS = ('uncalibrated', 'offset', 'LSTM offset', *CANDIDATES)
-LSTM_SETTLE_S = 0.3                   # the LSTM's start (from a zero state), not in its offset
+LABELS = ('uncalibrated', 'output offset', 'offset', *CANDIDATES)
 CONTROL = 'offset (model file)'      # what the candidates compare with
 METRICS = (('ankle_nrmse', 'θ raw'), ('ankle_nrmse_offset_free', 'θ offset-free'),
            ('grf_nrmse_dropout', 'F_z in dropout'))
@@ -102,7 +104,7 @@ def lstm_on_walk(walk: Path, case: str):
         theta.append(lstm.step(m).theta)
         hidden.append(np.r_[lstm.predictor.net.h[-1], 1.0])
     stamps = np.array([m.stamp for m in measurements])
-    ok = np.isfinite(truth) & np.isfinite(theta) & (stamps >= stamps[0] + LSTM_SETTLE_S)
+    ok = np.isfinite(truth) & np.isfinite(theta) & (stamps >= stamps[0] + LSTM_SETTLE_S)  # as the offset
     return lstm, np.array(theta)[ok], np.array(hidden)[ok], truth[ok]
 
 
@@ -143,35 +145,33 @@ def angle_model(walk: Path, case: str, kind: str, work: Path, log):
 
 def transfer(walk: Path, others: list, work: Path, log, offsets: list) -> list:
     """Score rows of every calibration fitted on ``walk``, on the bags ``others``; appends
-    (dataset, subject, speed [km/h], shipped offset, LSTM offset [deg]) of the walk to
-    ``offsets``."""
+    (dataset, subject, speed [km/h], output offset, offset [deg]) of the walk to ``offsets``."""
     from ankle_estimator.evaluation import evaluate as ev
     from ankle_estimator.io.bags import read_sensor_bag
     from ankle_estimator.replay.pipeline import ReplayError, calibration_from_bag, node_config
     case = ev.auto_case(read_sensor_bag(walk, truth=False).topics)
-    jobs = []          # (runs, model path or None)
-    for label, kind in (('offset', None), *((k, k) for k in CANDIDATES)):
+    jobs, fitted = [], {}         # jobs: (runs, model path or None)
+    for label, kind in (('output offset', None), ('offset', None), *((k, k) for k in CANDIDATES)):
         model = angle_model(walk, case, kind, work, log) if kind else None
         if kind and model is None:
             continue
         try:
-            cal = calibration_from_bag(walk, node_config('hybrid', case, model and str(model)))
+            cal = calibration_from_bag(walk, node_config('hybrid', case, model and str(model)),
+                                       offset_on_lstm=label != 'output offset')
         except ReplayError as err:
             log(f'  {walk.name}: {label}: no calibration ({err})')
             continue
+        fitted[label] = np.degrees(cal.theta_offset_rad)
         path = cal.save(work / f'{walk.name}.{len(jobs)}.calibration.json')
         log(f'  {walk.name} {label}: {cal.summary().split(";")[0]}')
-        runs = [(label, 'hybrid', case, str(path))]
-        if label == 'offset':
-            _, x, _, y = lstm_on_walk(walk, case)
-            info, shipped = sidecar(walk), cal.theta_offset_rad
-            cal.theta_offset_rad = float(np.mean(y - x))
-            offsets.append((info['dataset'], info['subject'], info['speed_kmh'],
-                            np.degrees(shipped), np.degrees(cal.theta_offset_rad)))
-            log(f'  {walk.name} LSTM offset: {np.degrees(cal.theta_offset_rad):+.2f} deg')
-            runs = [('uncalibrated', 'hybrid', case, None), *runs,
-                    ('LSTM offset', 'hybrid', case, str(cal.save(path.with_suffix('.lstm.json'))))]
-        jobs.append((runs, model and str(model)))
+        jobs.append(([(label, 'hybrid', case, str(path))], model and str(model)))
+    if not jobs:
+        return []
+    jobs[0][0].insert(0, ('uncalibrated', 'hybrid', case, None))
+    if 'offset' in fitted:
+        info = sidecar(walk)
+        offsets.append((info['dataset'], info['subject'], info['speed_kmh'],
+                        fitted['output offset'], fitted['offset']))
     protocol = ev.parse_args([*PROTOCOL, 'x'])
     rows = []
     for bag in others:
@@ -212,7 +212,7 @@ def wins(rows: list) -> str:
     raw = {(r['dataset'], *_pair(r), r['estimator']): float(r['ankle_nrmse']) for r in rows}
     out = []
     for d in sorted({r['dataset'] for r in rows}):
-        for lab, base in (('offset', 'uncalibrated'), ('LSTM offset', 'offset'),
+        for lab, base in (('output offset', 'uncalibrated'), ('offset', 'output offset'),
                           *((c, CONTROL) for c in CANDIDATES[1:])):
             keys = [k[:-1] for k in raw if k[0] == d and k[-1] == base and (*k[:-1], lab) in raw]
             better = sum(raw[(*k, lab)] < raw[(*k, base)] for k in keys)
@@ -221,12 +221,12 @@ def wins(rows: list) -> str:
 
 
 def speed_slope(offsets: list) -> str:
-    """Is the shipped offset a function of speed? Per dataset, the RMS over pairs of one
+    """Is the output offset a function of speed? Per dataset, the RMS over pairs of one
     person's walks of the offset error (the offset of the scored walk minus the calibration
-    walk's) as shipped, and with a speed term: the calibration walk's offset plus the slope
+    walk's) as it is, and with a speed term: the calibration walk's offset plus the slope
     [deg per km/h] of the offset on the true speed fitted on the other people (within-person
-    deviations), times the speed difference. Also the largest gap between the shipped offset
-    and the LSTM offset of a walk."""
+    deviations), times the speed difference. Also the largest gap between the output offset
+    and the offset (on the LSTM) of a walk."""
     out = []
     for d in sorted({o[0] for o in offsets}):
         mine = [o for o in offsets if o[0] == d]
@@ -247,9 +247,10 @@ def speed_slope(offsets: list) -> str:
                         sloped.append(b[3] - a[3] - slope * (b[2] - a[2]))
         gap = max(abs(o[3] - o[4]) for o in mine)
         if plain:
-            out.append(f'{d}: offset error across speeds {np.sqrt(np.mean(np.square(plain))):.2f}° '
-                       f'shipped, {np.sqrt(np.mean(np.square(sloped))):.2f}° with the speed term; '
-                       f'shipped and LSTM offset of a walk up to {gap:.1f}° apart')
+            out.append(f'{d}: output offset error across speeds '
+                       f'{np.sqrt(np.mean(np.square(plain))):.2f}°, '
+                       f'{np.sqrt(np.mean(np.square(sloped))):.2f}° with the speed term; '
+                       f'output offset and offset of a walk up to {gap:.1f}° apart')
     return '; '.join(out) + '.\n'
 
 

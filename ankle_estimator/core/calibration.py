@@ -5,7 +5,11 @@ What is adapted (all observable from such a walk, none of it from the wearable s
 
 * ``body_mass_kg`` -- the online estimate from the force sensor at the end of the walk;
 * ``theta_offset_rad`` -- the user's constant angle offset (prosthesis alignment, the LSTM's
-  bias for this person): the mean of (reference - estimate);
+  bias for this person), added to the LSTM's angle: the mean of (reference - the LSTM's angle)
+  over the walk after the LSTM's first :data:`LSTM_SETTLE_S` when the LSTM's angles are given
+  (``ankle_calibrate``), else the mean of (reference - the hybrid's estimate). On the LSTM it is
+  measured where it is applied: the estimate's level also holds the filter's settling, which on
+  a short walk is not the LSTM's (docs/real_data.md, "Calibration across speeds");
 * ``covariance_scale`` -- per output, the factor on the estimate's variance that makes its 95 %
   intervals hold 95 % of the reference on this walk: for the angle, for F_z while the force
   sensor works and for F_z inside dropout windows. To see the dropout case the calibration
@@ -43,6 +47,7 @@ RANGES = {'theta_offset_rad': (-0.5, 0.5), 'theta_var_scale': (1e-3, 1e4),
 TRUTH_THETA_RAD = (-1.5, 1.5)
 TRUTH_GRF_N = (-500.0, 10000.0)
 OFFSET_BLOCKS = 5                  # parts of the walk whose offsets give the offset's standard error
+LSTM_SETTLE_S = 0.3                # the LSTM's start from a zero state, not in the offset [s]
 #: The fit record's entries and their units (the calibrated estimator on the calibration walk).
 FIT_FIELDS = {'theta_rmse_rad': 'rad', 'theta_offset_se_rad': 'rad', 'grf_rmse_n': 'N',
               'grf_dropout_rmse_n': 'N'}
@@ -186,14 +191,16 @@ def _run(estimator, measurements):
 
 def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: np.ndarray,
               truth_grf: np.ndarray, source: str = '', dropout_s: float = 1.5,
-              dropout_every_s: float = 5.0) -> Calibration:
+              dropout_every_s: float = 5.0, lstm_theta: Optional[np.ndarray] = None) -> Calibration:
     """Calibrate from a walk: ``measurements`` (one per IMU sample) with the reference
     ``truth_theta`` [rad] and ``truth_grf`` [N] at the same samples (NaN where unknown).
 
     ``make_estimator(calibration)`` builds the estimator calibrated with ``calibration`` (the
     hybrid), with ``body_mass_kg`` and ``body_mass_source`` properties. The offset is measured
     on an estimator with the identity calibration, i.e. run as calibrated ones run (the hybrid
-    drops its population prior on the angle when calibrated).
+    drops its population prior on the angle when calibrated). ``lstm_theta``: the angles [rad]
+    of the estimator's LSTM at the same samples (NaN where none); with them the offset is
+    measured on the LSTM (the module docstring), without them on the estimate.
     """
     truth_theta = np.asarray(truth_theta, dtype=float)
     truth_grf = np.asarray(truth_grf, dtype=float)
@@ -211,8 +218,13 @@ def calibrate(make_estimator, measurements: Sequence[Measurement], truth_theta: 
                                '(needs /ankle/ground_truth and /grf/ground_truth)'.replace('  ', ' '))
     base = make_estimator(Calibration(source=str(source)))
     x, _ = _run(base, measurements)
-    offset = float(np.nanmean(truth_theta - x[:, 0]))
-    offset_se = _offset_standard_error(truth_theta - x[:, 0])
+    difference = truth_theta - x[:, 0]
+    if lstm_theta is not None:
+        stamps = np.array([m.stamp for m in measurements], dtype=float)
+        difference = np.where(stamps >= stamps[0] + LSTM_SETTLE_S,
+                              truth_theta - np.asarray(lstm_theta, dtype=float), np.nan)
+    offset = float(np.nanmean(difference))
+    offset_se = _offset_standard_error(difference)
     mass = float(base.body_mass_kg) if base.body_mass_source == 'estimated' else None
     cal = Calibration(body_mass_kg=mass, theta_offset_rad=offset, source=str(source),
                       samples=len(measurements))

@@ -36,7 +36,7 @@ import functools
 import sys
 import warnings
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional
 
@@ -504,15 +504,24 @@ def calibration_walk(path, config: NodeConfig, namespace: str = '', remap=None):
     return bag, recorder.measurements, truth['theta'][index], truth['grf_z_true'][index]
 
 
-def calibration_from_bag(path, config: NodeConfig, namespace: str = '', remap=None):
+def calibration_from_bag(path, config: NodeConfig, namespace: str = '', remap=None,
+                         offset_on_lstm: bool = True):
     """Per-user calibration of ``config``'s estimator from the calibration walk ``path``
-    (:func:`calibration_walk`), the truth serving as the reference
-    (:func:`ankle_estimator.core.calibration.calibrate`)."""
+    (:func:`calibration_walk`), the truth serving as the reference and the LSTM of ``config``
+    (its case and model, run alone on the walk) giving the angles the offset is measured on
+    (:func:`ankle_estimator.core.calibration.calibrate`; ``offset_on_lstm`` False: on the
+    estimate, the calibration before the offset moved to the LSTM)."""
     from ankle_estimator.core.calibration import calibrate
     bag, measurements, truth_theta, truth_grf = calibration_walk(path, config, namespace, remap)
     make = lambda cal: build_estimator(config, cal, bag_sensors(bag))   # noqa: E731
+    lstm_theta = None
+    if offset_on_lstm:
+        lstm = build_estimator(replace(config, estimator='lstm', estimator_params={}), None,
+                               bag_sensors(bag))
+        lstm_theta = np.array([lstm.step(m).theta for m in measurements])
     try:
-        return calibrate(make, measurements, truth_theta, truth_grf, source=str(path))
+        return calibrate(make, measurements, truth_theta, truth_grf, source=str(path),
+                         lstm_theta=lstm_theta)
     except ValueError as err:
         raise ReplayError(one_line(err)) from None
 
