@@ -74,8 +74,10 @@ def drift():
     for subject in range(8):
         subj = get_subject(subject, seed=SEED)
         walk = simulate_trial(subj, 'walk', 3.0, 40.0, 200.0, seed=100 + subject)
-        cal = calibrate(lambda c: make_estimator('hybrid', calibration=c),
-                        measurements_from_trial(walk), walk.theta, walk.grf_z_true)
+        walk_ms = measurements_from_trial(walk)
+        lstm = make_estimator('lstm')        # the offset on the LSTM's angle, as ankle_calibrate
+        cal = calibrate(lambda c: make_estimator('hybrid', calibration=c), walk_ms, walk.theta,
+                        walk.grf_z_true, lstm_theta=np.array([lstm.step(m).theta for m in walk_ms]))
         calibrated = {key: make_estimator('hybrid', calibration=cal, **over)
                       for key, over in ((0.0, {'calibration_drift_std_rad': 0.0}), ('default', {}))}
         for speed in SPEEDS:
