@@ -36,6 +36,9 @@ METRICS = (('ankle_nrmse_offset_free', 'θ offset-free'), ('ankle_nrmse', 'θ ra
 ESTIMATORS = ('ukf', 'lstm', 'hybrid')
 LABELS = {'ukf': 'UKF', 'lstm': 'LSTM', 'hybrid': 'hybrid'}
 BEGIN, END = '<!-- real_data.py: begin -->', '<!-- real_data.py: end -->'
+#: ankle_eval's options of the protocol (the module docstring): the second half of each bag
+#: without the force sensor, the simulator's sensor noise on the sensor topics.
+PROTOCOL = ['--grf-dropout', '0.5:1', '--sensor-noise', '1']
 
 
 def import_bags(real: Path, out: Path) -> Path:
@@ -50,8 +53,7 @@ def evaluate(bags: list, out: Path, estimators, cases, model=None) -> list:
     """Per-trial score rows of ``ankle_eval`` on ``bags``."""
     from ankle_estimator.evaluation import evaluate as ev
     argv = [str(b) for b in bags] + ['--estimators', *estimators, '--cases', *cases,
-                                     '--grf-dropout', '0.5:1', '--sensor-noise', '1', '--out', str(out),
-                                     '--no-progress']
+                                     *PROTOCOL, '--out', str(out), '--no-progress']
     if model:
         argv += ['--model', str(model)]
     ev.evaluate(ev.parse_args(argv), 'ankle_eval ' + shlex.join(argv))
@@ -147,6 +149,13 @@ def per_trial_table(rows: list) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def write_block(doc: Path, text: str, begin: str = BEGIN, end: str = END) -> None:
+    """Replace what is between the markers ``begin`` and ``end`` of ``doc`` by ``text``."""
+    old = doc.read_text()
+    a, b = old.index(begin) + len(begin), old.index(end)
+    doc.write_text(old[:a] + '\n' + text + old[b:])
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--real', default=str(ROOT.parent / 'shared' / 'real-gait'))
@@ -187,10 +196,7 @@ def main():
         per_trial_check(tuned) + '.', ''])
     print(text)
     if args.write_doc:
-        doc = Path(args.write_doc)
-        old = doc.read_text()
-        a, b = old.index(BEGIN) + len(BEGIN), old.index(END)
-        doc.write_text(old[:a] + '\n' + text + old[b:])
+        write_block(Path(args.write_doc), text)
 
 
 if __name__ == '__main__':
