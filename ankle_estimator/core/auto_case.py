@@ -48,10 +48,15 @@ def delivered(m: Measurement) -> tuple:
             + (('emg',) if m.emg is not None else ()))
 
 
+#: per input case, the Measurement fields of the sensors it does not use, all None
+_UNUSED = {case: {f: None for s, names in _FIELDS.items() if s not in sensors for f in names}
+           for case, sensors in CASE_SENSORS.items()}
+
+
 def for_case(m: Measurement, case: str) -> Measurement:
     """``m`` without the values of the sensors ``case`` does not use."""
-    unused = [f for s, names in _FIELDS.items() if s not in CASE_SENSORS[case] for f in names]
-    return dataclasses.replace(m, **{f: None for f in unused}) if unused else m
+    unused = _UNUSED[case]
+    return dataclasses.replace(m, **unused) if unused else m
 
 
 class SensorPresence:

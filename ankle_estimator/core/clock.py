@@ -31,14 +31,15 @@ class ClockOffset:
     def update(self, stamp: float, now: float) -> float:
         """Take the message stamped ``stamp`` and received at ``now`` (both [s], finite) into
         account; returns the new offset estimate [s]."""
-        ordered, offset = self._ordered, stamp - now
-        if len(self._recent) == self._recent.maxlen:
-            del ordered[bisect_left(ordered, self._recent[0])]
-        self._recent.append(offset)
+        ordered, recent, offset = self._ordered, self._recent, stamp - now
+        if len(recent) == recent.maxlen:
+            del ordered[bisect_left(ordered, recent[0])]
+        recent.append(offset)
         insort(ordered, offset)
-        mid = len(ordered) // 2
-        self.offset = ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
-        return self.offset
+        n = len(ordered)
+        mid = n // 2
+        self.offset = offset = ordered[mid] if n % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+        return offset
 
     def ahead(self, stamp: float, now: float) -> float:
         """How far ``stamp`` is ahead of ``now`` on the device's clock [s] (after an update)."""

@@ -46,6 +46,7 @@ kept as one line (``rejected[sensor]``, ``last_reason[sensor]``):
 from collections import deque
 from dataclasses import dataclass, field
 import math
+from math import isfinite
 from typing import Dict, FrozenSet, Optional, Tuple
 
 import numpy as np
@@ -121,8 +122,10 @@ class _Channel:
         self.timed_out = True
 
     def push(self, stamp: float, value):
-        if self.newest is not None and stamp - self.newest <= self.timeout:   # not across a dropout
-            self.period = _smooth(self.period, stamp - self.newest, 0.1)
+        newest = self.newest
+        if newest is not None and stamp - newest <= self.timeout:   # not across a dropout
+            interval, period = stamp - newest, self.period    # _smooth(period, interval, 0.1)
+            self.period = interval if period is None else period + 0.1 * (interval - period)
         self.newest = stamp
         self.queue.append((stamp, value))
         self.accepted += 1
@@ -243,7 +246,10 @@ class MeasurementAssembler:
     def is_complete(self, stamp: float) -> bool:
         """True if no enabled, live sensor is still expected to deliver for IMU ``stamp``."""
         period = self._imu_period
-        return not any(ch.expected(stamp, period) for ch in self._channels.values())
+        for ch in self._channels.values():
+            if ch.expected(stamp, period):
+                return False
+        return True
 
     def waiting_for(self, stamp: float) -> list:
         """The enabled, live sensors still expected to deliver for IMU ``stamp`` (see Waiting)."""
@@ -329,14 +335,15 @@ class MeasurementAssembler:
         stamp received at ``now`` updates the stream's ``clock`` offset. The future check takes
         the IMU's offset once there is one: the sensors fused by stamp share the IMU's clock, and
         the IMU's offset is current while a sensor that was out for a while has a stale one."""
-        if not math.isfinite(stamp) or stamp <= 0.0:
+        if not isfinite(stamp) or stamp <= 0.0:
             return f'invalid stamp {stamp!r} (zero, negative or not finite)'
         c = self.config
-        if now is not None and math.isfinite(now):
-            clock.update(stamp, now)
+        if now is not None and isfinite(now):
+            offset = clock.update(stamp, now)
             if self.imu_clock.offset is not None:
                 clock = self.imu_clock
-            ahead = clock.ahead(stamp, now)
+                offset = clock.offset
+            ahead = stamp - now - offset            # clock.ahead(stamp, now), inlined
             if c.max_future_s > 0.0 and ahead > c.max_future_s:
                 return (f'stamp {ahead:+.3f} s in the future (beyond the clock offset '
                         f'{clock.offset:+.3f} s)')
@@ -478,20 +485,18 @@ def _smooth(average: Optional[float], value: float, weight: float) -> float:
 # ---------------------------------------------------------------------- value validators
 # Each returns (value, None) or (None, one-line reason).
 
-def _finite_in(value: float, lo: float, hi: float) -> bool:
-    return math.isfinite(value) and lo <= value <= hi
-
-
 def _grf_value(values, limits: Limits):
     try:
-        fz, fx, ty = (float(v) for v in values)
+        fz, fx, ty = values
+        fz, fx, ty = float(fz), float(fx), float(ty)
     except (TypeError, ValueError):
         return None, f'grf values {values!r} are not (force_z, force_x, torque_y)'
-    if not _finite_in(fz, *limits.grf_z):
-        return None, f'force.z {fz!r} N outside [{limits.grf_z[0]:g}, {limits.grf_z[1]:g}]'
-    if not _finite_in(fx, -limits.grf_x_abs, limits.grf_x_abs):
+    lo, hi = limits.grf_z
+    if not (isfinite(fz) and lo <= fz <= hi):
+        return None, f'force.z {fz!r} N outside [{lo:g}, {hi:g}]'
+    if not (isfinite(fx) and -limits.grf_x_abs <= fx <= limits.grf_x_abs):
         return None, f'force.x {fx!r} N outside +-{limits.grf_x_abs:g}'
-    if not _finite_in(ty, -limits.torque_y_abs, limits.torque_y_abs):
+    if not (isfinite(ty) and -limits.torque_y_abs <= ty <= limits.torque_y_abs):
         return None, f'torque.y {ty!r} N m outside +-{limits.torque_y_abs:g}'
     return (fz, fx, ty), None
 
@@ -507,7 +512,7 @@ def _knee_value(values, limits: Limits):
         if len(arr) not in (0, len(names)):
             return None, f'JointState with {len(names)} names but {len(arr)} {label}'
     knee = float(positions[list(names).index(KNEE_JOINT)])
-    if not _finite_in(knee, *limits.knee):
+    if not (isfinite(knee) and limits.knee[0] <= knee <= limits.knee[1]):
         return None, f'knee {knee!r} rad outside [{limits.knee[0]:g}, {limits.knee[1]:g}]'
     return knee, None
 
@@ -516,8 +521,10 @@ def _emg_value(values, limits: Limits):
     if len(values) != len(EMG_MUSCLES):
         return None, f'EMG of size {len(values)}, expected {len(EMG_MUSCLES)} {EMG_MUSCLES}'
     lo, hi = limits.emg
-    if not all(_finite_in(float(v), lo, hi) for v in values):
-        return None, f'EMG {[float(v) for v in values]} not finite or outside [{lo:g}, {hi:g}]'
+    for v in values:
+        v = float(v)
+        if not (isfinite(v) and lo <= v <= hi):
+            return None, f'EMG {[float(v) for v in values]} not finite or outside [{lo:g}, {hi:g}]'
     return np.array(values, dtype=float), None
 
 
