@@ -32,7 +32,6 @@ estimate per IMU sample that the node would estimate, with that sample's header 
 ``/diagnostics`` once per second of bag time and once at its end. The output depends only on
 the inputs (no wall clock), so replaying twice gives the same bag.
 """
-import functools
 import sys
 import warnings
 from collections import deque
@@ -198,23 +197,24 @@ class NodePipeline:
         t = self._stamp[self.pending]
         next_imu = self._next_imu_position(p, kinds)
         received = p + 1                # the messages before this event have been fed
-        receive = functools.partial(self._receive, events, sensor_values, queues, taken)
         while True:
-            q = self._due_message(t, next_imu, sensor_values, queues, index)
+            waiting = self.assembler.waiting_for(t)
+            q = self._due_message(t, waiting, next_imu, sensor_values, queues, index)
             if q is None:
                 break
-            received = receive(received, q + 1)
-        if self.assembler.waiting_for(t):
+            received = self._receive(events, sensor_values, queues, taken, received, q + 1)
+        if waiting:
             end = received
             while end < next_imu and logs[end] - logs[p] <= self.max_wait_ns:
                 end += 1
-            receive(received, end)
+            self._receive(events, sensor_values, queues, taken, received, end)
 
-    def _due_message(self, t, next_imu, sensor_values, queues, index) -> Optional[int]:
-        """Event position of the next message of a sensor the IMU sample at ``t`` waits for, if
-        it is due at ``t`` (a stamp within the sensor's timeout before ``t`` and the tolerance
-        after it; EMG: logged before the next IMU message), else None."""
-        for sensor in self.assembler.waiting_for(t):
+    def _due_message(self, t, waiting, next_imu, sensor_values, queues, index) -> Optional[int]:
+        """Event position of the next message of a sensor the IMU sample at ``t`` waits for
+        (``waiting``, :meth:`MeasurementAssembler.waiting_for`), if it is due at ``t`` (a stamp
+        within the sensor's timeout before ``t`` and the tolerance after it; EMG: logged before
+        the next IMU message), else None."""
+        for sensor in waiting:
             kind = _SENSOR_KIND[sensor]
             queue = queues.get(kind)
             if not queue:
@@ -445,17 +445,29 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
         raise ValueError(f'match {match!r}; allowed: {", ".join(MATCH_MODES)}')
     prepared = bag if isinstance(bag, ReplayInput) else ReplayInput(bag)
     estimator.reset()
-    pipe = NodePipeline(estimator, config, *prepared.imu)
+    frames = config.sync.frames
+    pipe = NodePipeline(estimator, config, *prepared.imu[:4],
+                        _unless_all(prepared.imu[4], frames.get('imu', '')))
+    values = {kind: (sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')))
+              for kind, (sensor, stamps, data, ids) in prepared.values.items()}
     bar = _progress_bar(len(prepared.imu[0]), progress)
     try:
         run = pipe.run_by_stamp if match == 'stamp' else pipe.run
-        run(prepared.events(config.sync.enabled), prepared.values, bar)
+        run(prepared.events(config.sync.enabled), values, bar)
     finally:
         if bar is not None:
             bar.close()
     imu = prepared.bag.imu
     return ReplayResult(_series(pipe.rows, imu), np.array([i for i, _ in pipe.rows], np.int64),
                         pipe.diagnostics, pipe.counters, pipe.assembler.report())
+
+
+def _unless_all(frame_ids, expected: str):
+    """The messages' ``frame_ids``, or None (no check per message) if the assembler would
+    accept every one: all ``expected`` (or no frame expected)."""
+    if frame_ids is None or not expected or set(frame_ids) <= {expected}:
+        return None
+    return frame_ids
 
 
 def _progress_bar(total: int, enabled: bool):
