@@ -200,7 +200,7 @@ class MeasurementAssembler:
 
     # ------------------------------------------------------------------ other sensors
     def feed(self, sensor: str, stamp: Optional[float], values, frame_id: Optional[str] = None,
-             now: Optional[float] = None) -> bool:
+             now: Optional[float] = None, checked: bool = False) -> bool:
         """Validate and queue one message of ``sensor``; returns True if accepted.
 
         ``values``: ``'grf'`` → (force_z [N], force_x [N], torque_y [N m]);
@@ -209,7 +209,9 @@ class MeasurementAssembler:
         for EMG pass None and give ``now``, the arrival time [s] (see the fusion rule).
         ``frame_id`` None skips the frame check (a message without header). A sensor not in
         ``enabled``, and EMG before the first IMU sample, are ignored (returns False, not
-        counted as rejected).
+        counted as rejected). ``checked``: ``values`` passed the value check already (done
+        for a whole topic at once by :func:`valid_values`) and is the value it accepts: the
+        (force_z, force_x, torque_y) floats, or the EMG array.
         """
         channel = self._channels.get(sensor)
         if channel is None:
@@ -233,7 +235,9 @@ class MeasurementAssembler:
             reason = None
         if reason is None and frame_id is not None:
             reason = self._check_frame(sensor, frame_id)
-        if reason is None:
+        if checked:
+            value = values
+        elif reason is None:
             value, reason = _VALIDATORS[sensor](values, self.config.limits)
         if reason is not None:
             return self._reject(sensor, reason)
@@ -529,6 +533,25 @@ def _emg_value(values, limits: Limits):
 
 
 _VALIDATORS = {'grf': _grf_value, 'knee': _knee_value, 'emg': _emg_value}
+
+
+def valid_values(sensor: str, rows: np.ndarray, limits: Limits) -> np.ndarray:
+    """True for each row of ``rows`` (float, one message a row: ``'grf'`` force_z [N], force_x
+    [N], torque_y [N m]; ``'emg'`` its activations) that the value check of
+    :meth:`MeasurementAssembler.feed` accepts: the same test on a whole topic at once."""
+    rows = np.asarray(rows, float)
+    if sensor == 'grf':
+        fz, fx, ty = rows.T
+        lo, hi = limits.grf_z
+        return (np.isfinite(rows).all(axis=1) & (lo <= fz) & (fz <= hi)
+                & (-limits.grf_x_abs <= fx) & (fx <= limits.grf_x_abs)
+                & (-limits.torque_y_abs <= ty) & (ty <= limits.torque_y_abs))
+    if sensor == 'emg':
+        lo, hi = limits.emg
+        if rows.ndim != 2 or rows.shape[1] != len(EMG_MUSCLES):
+            return np.zeros(len(rows), bool)
+        return (np.isfinite(rows) & (lo <= rows) & (rows <= hi)).all(axis=1)
+    raise ValueError(f'valid_values: no vectorised check for {sensor!r}')
 
 
 def config_for_case(input_case: str, **overrides) -> SyncConfig:

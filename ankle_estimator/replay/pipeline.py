@@ -43,8 +43,8 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset,
-                                       output_problems,
-                                       report_problems, report_rates, sensor_statuses)
+                                       output_problems, report_problems, report_rates,
+                                       sensor_statuses, valid_values)
 from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
                                        one_line)
 from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor_bag
@@ -247,15 +247,17 @@ class NodePipeline:
         return self._imu_positions[self._imu_cursor]
 
     def _feed(self, value_lists, i, log_ns) -> None:
-        sensor, stamps, values, frames = value_lists
+        sensor, stamps, values, frames, checked = value_lists
         self.assembler.feed(sensor, None if stamps is None else stamps[i], values[i],
-                            None if frames is None else frames[i], now=log_ns * 1e-9)
+                            None if frames is None else frames[i], now=log_ns * 1e-9,
+                            checked=checked is not None and checked[i])
 
     # --- messages, in log-time order, waits in log time ---------------------------------------
     def run(self, events, sensor_values: dict, progress=None) -> None:
         """Process ``events`` = (kind, index, log_ns) lists in log-time order: IMU messages as
         ``_on_imu``, the others as ``_feed`` (``sensor_values[kind]`` = (sensor name, stamps or
-        None, values)); a pending IMU sample is processed when complete, when the next IMU
+        None, values, frame ids or None, per message whether its value is checked already or
+        None)); a pending IMU sample is processed when complete, when the next IMU
         message comes, or when a message logged more than ``max_wait_s`` after it arrives (the
         node's wait timer). ``progress``: a tqdm bar advanced by IMU samples."""
         assembler, log_of, stamp_of = self.assembler, self._log_ns, self._stamp
@@ -275,9 +277,10 @@ class NodePipeline:
                 if progress is not None and done % _PROGRESS_EVERY == 0:
                     progress.update(_PROGRESS_EVERY)
             else:
-                sensor, stamps, values, frames = sensor_values[kind]
+                sensor, stamps, values, frames, checked = sensor_values[kind]
                 feed(sensor, None if stamps is None else stamps[i], values[i],
-                     None if frames is None else frames[i], now=log_ns * 1e-9)
+                     None if frames is None else frames[i], now=log_ns * 1e-9,
+                     checked=checked is not None and checked[i])
                 if self.pending is not None and is_complete(stamp_of[self.pending]):
                     process()
         if self.pending is not None:
@@ -426,7 +429,27 @@ class ReplayInput:
         emg = bag.get(c.EMG)
         if emg is not None:     # no header: stamped by its arrival (log) time, as in the node
             self.values[_EMG] = 'emg', None, emg['values'].tolist(), None
+        self._rows = {}         # the values checked for a whole topic at once: one row a message
+        if grf is not None:
+            self._rows[_GRF] = np.column_stack([grf[k] for k in ('force_z', 'force_x', 'torque_y')])
+        if emg is not None and 'data' in emg.values:    # NaN rows where not 4 values
+            self._rows[_EMG] = emg['data']
         self._events = {}
+
+    def checked(self, kind: int, values: list, limits) -> tuple:
+        """(values, checked) of the messages of sensor ``kind``: ``checked[i]`` True where
+        message ``i`` passes the assembler's value check with ``limits`` (:func:`~ankle_estimator.
+        core.sync.valid_values`, on the whole topic), its value then the one the check accepts;
+        (values, None) for a sensor checked per message (the knee)."""
+        rows = self._rows.get(kind)
+        if rows is None:
+            return values, None
+        sensor = 'grf' if kind == _GRF else 'emg'
+        ok = valid_values(sensor, rows, limits)
+        if kind == _EMG:        # the arrays the check makes (the GRF's tuples are its values)
+            accepted = list(np.array(rows, float))
+            values = [a if good else v for a, good, v in zip(accepted, ok.tolist(), values)]
+        return values, ok.tolist()
 
     def events(self, sensors) -> tuple:
         """(kind, index, log_ns) lists of :func:`_events` for the enabled ``sensors``."""
@@ -448,8 +471,10 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
     frames = config.sync.frames
     pipe = NodePipeline(estimator, config, *prepared.imu[:4],
                         _unless_all(prepared.imu[4], frames.get('imu', '')))
-    values = {kind: (sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')))
-              for kind, (sensor, stamps, data, ids) in prepared.values.items()}
+    values = {}
+    for kind, (sensor, stamps, data, ids) in prepared.values.items():
+        data, checked = prepared.checked(kind, data, config.sync.limits)
+        values[kind] = sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')), checked
     bar = _progress_bar(len(prepared.imu[0]), progress)
     try:
         run = pipe.run_by_stamp if match == 'stamp' else pipe.run
