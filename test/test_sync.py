@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from ankle_estimator.contract import CASE_SENSORS
-from ankle_estimator.core.sync import MeasurementAssembler, SyncConfig, config_for_case
+from ankle_estimator.core.sync import MeasurementAssembler, SyncConfig, config_for_case, valid_values
 
 DT = 0.001          # 1000 Hz
 T0 = 1000.0         # stamps [s]
@@ -464,3 +464,22 @@ def test_diagnostics_levels_and_problems_follow_the_sensor_states():
     statuses = sensor_statuses('node', a.report(), {}, imu_timed_out=True)
     levels = {n.split(': ')[1]: (level, state) for n, level, state, _ in statuses}
     assert levels['knee'] == ('warn', 'ok') and levels['imu'] == ('error', 'timed out')
+
+
+_EDGES = [0.0, -0.0, 1.0, -1.0, 3.0, 10.0, -500.0, 10000.0, 10000.000001, 5000.0, -5000.0001,
+          1000.0, -1000.0, 1000.0001, 1e6, -1e6, math.nan, math.inf, -math.inf]
+
+
+@pytest.mark.parametrize('sensor, width', [('grf', 3), ('emg', 4)])
+def test_the_vectorised_value_check_accepts_exactly_what_feed_accepts(sensor, width):
+    """valid_values (the replay's check of a whole topic at once) agrees, row by row, with
+    what feed accepts, on values at and just beyond every limit, NaN and infinities."""
+    rng = np.random.default_rng(3)
+    rows = rng.choice(_EDGES, size=(400, width))
+    a = MeasurementAssembler()
+    a.on_imu(1.0, 0.0, 9.8, now=1.0)
+    accepted = [a.feed(sensor, 1.0 + 0.001 * (i + 1) if sensor == 'grf' else None,
+                       tuple(row) if sensor == 'grf' else list(row), now=1.0 + 0.001 * (i + 1))
+                for i, row in enumerate(rows.tolist())]
+    assert 0 < sum(accepted) < len(rows)
+    assert valid_values(sensor, rows, a.config.limits).tolist() == accepted
