@@ -32,7 +32,6 @@ estimate per IMU sample that the node would estimate, with that sample's header 
 ``/diagnostics`` once per second of bag time and once at its end. The output depends only on
 the inputs (no wall clock), so replaying twice gives the same bag.
 """
-import functools
 import sys
 import warnings
 from collections import deque
@@ -44,8 +43,8 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset,
-                                       output_problems,
-                                       report_problems, report_rates, sensor_statuses)
+                                       output_problems, report_problems, report_rates,
+                                       sensor_statuses, valid_values)
 from ankle_estimator.interface import (Estimate, estimate_is_finite, flatten_dotted, health_values,
                                        one_line)
 from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor_bag
@@ -198,23 +197,24 @@ class NodePipeline:
         t = self._stamp[self.pending]
         next_imu = self._next_imu_position(p, kinds)
         received = p + 1                # the messages before this event have been fed
-        receive = functools.partial(self._receive, events, sensor_values, queues, taken)
         while True:
-            q = self._due_message(t, next_imu, sensor_values, queues, index)
+            waiting = self.assembler.waiting_for(t)
+            q = self._due_message(t, waiting, next_imu, sensor_values, queues, index)
             if q is None:
                 break
-            received = receive(received, q + 1)
-        if self.assembler.waiting_for(t):
+            received = self._receive(events, sensor_values, queues, taken, received, q + 1)
+        if waiting:
             end = received
             while end < next_imu and logs[end] - logs[p] <= self.max_wait_ns:
                 end += 1
-            receive(received, end)
+            self._receive(events, sensor_values, queues, taken, received, end)
 
-    def _due_message(self, t, next_imu, sensor_values, queues, index) -> Optional[int]:
-        """Event position of the next message of a sensor the IMU sample at ``t`` waits for, if
-        it is due at ``t`` (a stamp within the sensor's timeout before ``t`` and the tolerance
-        after it; EMG: logged before the next IMU message), else None."""
-        for sensor in self.assembler.waiting_for(t):
+    def _due_message(self, t, waiting, next_imu, sensor_values, queues, index) -> Optional[int]:
+        """Event position of the next message of a sensor the IMU sample at ``t`` waits for
+        (``waiting``, :meth:`MeasurementAssembler.waiting_for`), if it is due at ``t`` (a stamp
+        within the sensor's timeout before ``t`` and the tolerance after it; EMG: logged before
+        the next IMU message), else None."""
+        for sensor in waiting:
             kind = _SENSOR_KIND[sensor]
             queue = queues.get(kind)
             if not queue:
@@ -247,15 +247,17 @@ class NodePipeline:
         return self._imu_positions[self._imu_cursor]
 
     def _feed(self, value_lists, i, log_ns) -> None:
-        sensor, stamps, values, frames = value_lists
+        sensor, stamps, values, frames, checked = value_lists
         self.assembler.feed(sensor, None if stamps is None else stamps[i], values[i],
-                            None if frames is None else frames[i], now=log_ns * 1e-9)
+                            None if frames is None else frames[i], now=log_ns * 1e-9,
+                            checked=checked is not None and checked[i])
 
     # --- messages, in log-time order, waits in log time ---------------------------------------
     def run(self, events, sensor_values: dict, progress=None) -> None:
         """Process ``events`` = (kind, index, log_ns) lists in log-time order: IMU messages as
         ``_on_imu``, the others as ``_feed`` (``sensor_values[kind]`` = (sensor name, stamps or
-        None, values)); a pending IMU sample is processed when complete, when the next IMU
+        None, values, frame ids or None, per message whether its value is checked already or
+        None)); a pending IMU sample is processed when complete, when the next IMU
         message comes, or when a message logged more than ``max_wait_s`` after it arrives (the
         node's wait timer). ``progress``: a tqdm bar advanced by IMU samples."""
         assembler, log_of, stamp_of = self.assembler, self._log_ns, self._stamp
@@ -275,9 +277,10 @@ class NodePipeline:
                 if progress is not None and done % _PROGRESS_EVERY == 0:
                     progress.update(_PROGRESS_EVERY)
             else:
-                sensor, stamps, values, frames = sensor_values[kind]
+                sensor, stamps, values, frames, checked = sensor_values[kind]
                 feed(sensor, None if stamps is None else stamps[i], values[i],
-                     None if frames is None else frames[i], now=log_ns * 1e-9)
+                     None if frames is None else frames[i], now=log_ns * 1e-9,
+                     checked=checked is not None and checked[i])
                 if self.pending is not None and is_complete(stamp_of[self.pending]):
                     process()
         if self.pending is not None:
@@ -426,7 +429,27 @@ class ReplayInput:
         emg = bag.get(c.EMG)
         if emg is not None:     # no header: stamped by its arrival (log) time, as in the node
             self.values[_EMG] = 'emg', None, emg['values'].tolist(), None
+        self._rows = {}         # the values checked for a whole topic at once: one row a message
+        if grf is not None:
+            self._rows[_GRF] = np.column_stack([grf[k] for k in ('force_z', 'force_x', 'torque_y')])
+        if emg is not None and 'data' in emg.values:    # NaN rows where not 4 values
+            self._rows[_EMG] = emg['data']
         self._events = {}
+
+    def checked(self, kind: int, values: list, limits) -> tuple:
+        """(values, checked) of the messages of sensor ``kind``: ``checked[i]`` True where
+        message ``i`` passes the assembler's value check with ``limits`` (:func:`~ankle_estimator.
+        core.sync.valid_values`, on the whole topic), its value then the one the check accepts;
+        (values, None) for a sensor checked per message (the knee)."""
+        rows = self._rows.get(kind)
+        if rows is None:
+            return values, None
+        sensor = 'grf' if kind == _GRF else 'emg'
+        ok = valid_values(sensor, rows, limits)
+        if kind == _EMG:        # the arrays the check makes (the GRF's tuples are its values)
+            accepted = list(np.array(rows, float))
+            values = [a if good else v for a, good, v in zip(accepted, ok.tolist(), values)]
+        return values, ok.tolist()
 
     def events(self, sensors) -> tuple:
         """(kind, index, log_ns) lists of :func:`_events` for the enabled ``sensors``."""
@@ -445,17 +468,31 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
         raise ValueError(f'match {match!r}; allowed: {", ".join(MATCH_MODES)}')
     prepared = bag if isinstance(bag, ReplayInput) else ReplayInput(bag)
     estimator.reset()
-    pipe = NodePipeline(estimator, config, *prepared.imu)
+    frames = config.sync.frames
+    pipe = NodePipeline(estimator, config, *prepared.imu[:4],
+                        _unless_all(prepared.imu[4], frames.get('imu', '')))
+    values = {}
+    for kind, (sensor, stamps, data, ids) in prepared.values.items():
+        data, checked = prepared.checked(kind, data, config.sync.limits)
+        values[kind] = sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')), checked
     bar = _progress_bar(len(prepared.imu[0]), progress)
     try:
         run = pipe.run_by_stamp if match == 'stamp' else pipe.run
-        run(prepared.events(config.sync.enabled), prepared.values, bar)
+        run(prepared.events(config.sync.enabled), values, bar)
     finally:
         if bar is not None:
             bar.close()
     imu = prepared.bag.imu
     return ReplayResult(_series(pipe.rows, imu), np.array([i for i, _ in pipe.rows], np.int64),
                         pipe.diagnostics, pipe.counters, pipe.assembler.report())
+
+
+def _unless_all(frame_ids, expected: str):
+    """The messages' ``frame_ids``, or None (no check per message) if the assembler would
+    accept every one: all ``expected`` (or no frame expected)."""
+    if frame_ids is None or not expected or set(frame_ids) <= {expected}:
+        return None
+    return frame_ids
 
 
 def _progress_bar(total: int, enabled: bool):
