@@ -91,7 +91,9 @@ def replay_command(bag: Path, out: Path, estimator: str, source=None) -> tuple:
     if source is None:
         return [SCRIPT] + args, None
     code = 'import sys; from ankle_estimator.replay.cli import main; sys.exit(main(sys.argv[1:]))'
-    return [sys.executable, '-c', code] + args, dict(os.environ, PYTHONPATH=str(source))
+    # -P: the working directory does not go first on sys.path (run from a checkout, it would
+    # shadow PYTHONPATH and time this checkout twice)
+    return [sys.executable, '-P', '-c', code] + args, dict(os.environ, PYTHONPATH=str(source))
 
 
 def reference_command(bag: Path, out: Path) -> list:
