@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from ankle_estimator.contract import G
 from ankle_estimator.core import metrics
 from ankle_estimator.core.calibration import Calibration, CalibrationError, calibrate, with_dropouts
 from ankle_estimator.core.factory import make_estimator
@@ -269,3 +270,53 @@ def test_a_repeated_or_implausible_stamp_gap_does_not_break_the_step(walk):
         assert np.all(np.isfinite(out[backend]))
         assert est.health.get('resets', 0) == 0
     np.testing.assert_allclose(out['native'], out['python'], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize('backend', ['python', 'native'])
+def test_the_lstm_variance_floors_bound_its_weight(walk, backend):
+    """min_variance_theta and min_variance_grf_bw are lower bounds of the LSTM pseudo-
+    measurements' variances: raised to 1 rad^2 and 1 BW^2 they leave the LSTM's angle and its
+    dropout F_z almost weightless, so the hybrid comes out as one whose LSTM variances are scaled
+    by 1e6 (theta_r_scale, grf_r_scale); the default hybrid is far from it (a floor that is not
+    applied leaves the raised-floor hybrid at the default's distance, ratio 1)."""
+    trial, ms = walk
+    drop = ~trial.grf_published
+    runs = {}
+    for name, kwargs in (('default', {}), ('floors', dict(min_variance_theta=1.0, min_variance_grf_bw=1.0)),
+                         ('weightless', dict(theta_r_scale=1e6, grf_r_scale=1e6))):
+        est = make_estimator('hybrid', backend=backend, **kwargs)
+        runs[name] = np.array([[e.theta, e.grf_z] for e in (est.step(m) for m in ms)])
+
+    def rms_from_weightless(name, column, mask):
+        return np.sqrt(np.mean((runs[name][mask, column] - runs['weightless'][mask, column]) ** 2))
+    every = np.ones(len(ms), bool)
+    angle = rms_from_weightless('floors', 0, every) / rms_from_weightless('default', 0, every)
+    grf = rms_from_weightless('floors', 1, drop) / rms_from_weightless('default', 1, drop)
+    assert angle < 0.013            # measured 0.0095 (6.5e-5 rad against 6.8e-3 rad), both backends
+    assert grf < 0.15               # measured 0.116 (31 N against 266 N)
+
+
+def test_an_lstm_claiming_no_variance_is_weighed_at_the_floor(walk):
+    """An LSTM that reports zero variance for its angle and F_z (a broken variance head) is
+    weighed exactly as one that reports the floors (max(var, floor)): the same estimates, all
+    finite, instead of a measurement with R = 0."""
+    trial, ms = walk
+    runs = {}
+    for name in ('zero', 'at_floor'):
+        est = HybridEstimator()
+        cfg = est.cfg
+        weight2 = lambda: (est.lstm.body_mass_kg * G) ** 2
+        floor = {'zero': lambda: (0.0, 0.0),
+                 'at_floor': lambda: (cfg.min_variance_theta, cfg.min_variance_grf_bw * weight2())}[name]
+        step = est.lstm.step
+
+        def claimed(m, step=step, floor=floor):
+            e = step(m)
+            cov = e.covariance.copy()
+            cov[0, 0], cov[2, 2] = floor()
+            return replace(e, covariance=cov)
+        est.lstm.step = claimed
+        runs[name] = np.array([[e.theta, e.theta_dot, e.grf_z] for e in (est.step(m) for m in ms)])
+    assert np.isfinite(runs['zero']).all()
+    np.testing.assert_array_equal(runs['zero'], runs['at_floor'])
+    assert (~trial.grf_published).sum() > 500                  # the F_z floor was in use
