@@ -73,12 +73,23 @@ def health_values(estimator) -> dict:
     return flatten_dotted(health) if isinstance(health, dict) else {}
 
 
+#: Covariance entries up to this size sum to a finite number in any order (9 x 1e300 < 1.8e308).
+SUM_SAFE_ABS = 1e300
+
+
 def estimate_is_finite(est: Estimate) -> bool:
-    """True if every field of ``est`` is finite and its covariance is 3 x 3 (what the node and
-    the replay check before publishing an estimate)."""
-    return (math.isfinite(est.theta) and math.isfinite(est.theta_dot)
+    """True if every field of ``est`` is finite and its covariance is 3 x 3 and sums to a finite
+    number (what the node and the replay check before publishing an estimate). The sum is
+    numpy's; it is taken only where the entries alone do not decide: when they are finite
+    (their float sum is) and at most :data:`SUM_SAFE_ABS`, numpy's sum is finite too."""
+    if not (math.isfinite(est.theta) and math.isfinite(est.theta_dot)
             and math.isfinite(est.grf_z) and math.isfinite(est.torque)
-            and est.covariance.shape == (3, 3) and math.isfinite(float(est.covariance.sum())))
+            and est.covariance.shape == (3, 3)):
+        return False
+    entries = est.covariance.ravel().tolist()
+    if math.isfinite(sum(entries)) and -SUM_SAFE_ABS <= min(entries) and max(entries) <= SUM_SAFE_ABS:
+        return True
+    return math.isfinite(float(est.covariance.sum()))
 
 
 def one_line(err: BaseException) -> str:

@@ -26,7 +26,8 @@ from ankle_estimator.nodes.params import ConfigError, unknown_parameters
 from ankle_estimator.replay.pipeline import (MATCH_MODES, PROG, ReplayError, ReplayResult,
                                              bag_sensors, build_estimator, calibration_from_bag,
                                              is_bag_path, load_params_file, node_config,
-                                             read_input, replay_bagdata, truth_score)
+                                             read_replay_input, replay_bagdata,
+                                             truth_score)
 
 
 class Terminated(BaseException):
@@ -63,7 +64,7 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     except ConfigError as err:
         raise ReplayError(f'{params_file}: {one_line(err)}' if params_file
                           else one_line(err)) from None
-    bag = read_input(in_path, namespace, remap)
+    bag, truth_bag = read_replay_input(in_path, namespace, remap)
     if bag.imu is None:
         raise ReplayError(f'{in_path}: no {(remap or {}).get(c.IMU, c.IMU)} messages, nothing '
                           f'to step the estimator on')
@@ -73,7 +74,7 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
     case_log = []
     est = build_estimator(config, cal, bag_sensors(bag), case_log.append)
     result = replay_bagdata(bag, est, config, progress=progress, match=match)
-    result.case_log = case_log
+    result.case_log, result.truth_bag = case_log, truth_bag
     result.counters['undecodable_messages'] = sum(bag.undecodable.values())
     for line in result.rejections():
         print(f'{PROG}: warning: {in_path}: {line}', file=sys.stderr)
@@ -183,7 +184,7 @@ def main(argv=None) -> int:
 def _print_score(args, result: ReplayResult) -> None:
     """One line scoring the estimates against the input's ground truth, when it has one."""
     try:
-        score = truth_score(args.input, result, args.namespace, args.remap)
+        score = truth_score(args.input, result, args.namespace, args.remap, result.truth_bag)
     except BagError as err:
         print(f'{PROG}: warning: not scored: {one_line(err)}', file=sys.stderr)
         return

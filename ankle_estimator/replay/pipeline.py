@@ -37,7 +37,7 @@ import warnings
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -87,6 +87,7 @@ class ReplayResult:
         return problems[0] if problems else \
             f'no estimate ({n["samples_skipped"]} IMU samples skipped)'
     case_log: list = field(default_factory=list)   # input_case auto: its choice and switches
+    truth_bag: Optional[BagData] = None   # the input with its ground truth, if read with it
 
 
 def node_config(estimator: Optional[str] = None, input_case: Optional[str] = None,
@@ -585,15 +586,18 @@ def calibration_from_bag(path, config: NodeConfig, namespace: str = '', remap=No
         raise ReplayError(one_line(err)) from None
 
 
-def truth_score(path, result: ReplayResult, namespace: str = '', remap=None) -> Optional[dict]:
+def truth_score(path, result: ReplayResult, namespace: str = '', remap=None,
+                bag: Optional[BagData] = None) -> Optional[dict]:
     """The replay's estimates against the ground truth of its input bag ``path``, if it has
-    both truth topics (read only now, after the replay): normalized RMSE [% of the truth's
-    range] of theta (and offset-free) and of F_z (and inside force dropouts, IMU samples without
-    a /grf message), over every estimate; None without truth."""
+    both truth topics (``bag``: the input read with its truth already, :func:`read_replay_input`;
+    else read only now, after the replay): normalized RMSE [% of the truth's range] of theta
+    (and offset-free) and of F_z (and inside force dropouts, IMU samples without a /grf
+    message), over every estimate; None without truth."""
     from ankle_estimator.core import metrics
-    with warnings.catch_warnings():     # reported when the sensors were read
-        warnings.simplefilter('ignore')
-        bag = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
+    if bag is None:
+        with warnings.catch_warnings():     # reported when the sensors were read
+            warnings.simplefilter('ignore')
+            bag = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
     if c.ANKLE_TRUTH not in bag.topics or c.GRF_TRUTH not in bag.topics:
         return None
     aligned = align_to_imu(bag)
@@ -611,6 +615,26 @@ def bag_sensors(bag: BagData) -> tuple:
     """The sensors besides the IMU whose topics have messages in ``bag``."""
     return tuple(s for s in SENSORS if bag.get(_KIND_TOPIC[_SENSOR_KIND[s]]) is not None
                  and len(bag.get(_KIND_TOPIC[_SENSOR_KIND[s]])))
+
+
+def read_replay_input(path, namespace: str = '', remap=None) -> Tuple[BagData, Optional[BagData]]:
+    """(the sensor topics of bag ``path``, as :func:`read_input` gives them; the bag with its
+    ground truth too, for :func:`truth_score`, or None). One read of the bag with its truth
+    where that changes nothing: when it gives neither a warning nor an error; otherwise the
+    sensors alone are read as :func:`read_input` reads them (its warnings, its errors) and the
+    truth is left to :func:`truth_score`."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            full = read_sensor_bag(path, namespace=namespace, truth=True, remap=remap)
+        except BagError:
+            full = None
+    if full is None or caught:
+        return read_input(path, namespace, remap), None
+    sensors = BagData(full.path, {t: s for t, s in full.topics.items()
+                                  if t not in c.TRUTH_TOPICS}, full.ignored_topics,
+                      full.custom_data, full.truncated, full.undecodable)
+    return sensors, full
 
 
 def read_input(path, namespace: str = '', remap=None, truth: bool = False,
