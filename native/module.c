@@ -586,22 +586,145 @@ static PyObject *Estimator_new(PyTypeObject *type, PyObject *args, PyObject *kwd
     return (PyObject *)self;
 }
 
+/* One step on what read_measurement (or the batch's arrays) gave: what step and step_many share. */
+static int step_reading(Estimator *self, double stamp, int stamp_ok, const Reading *r, Output *out)
+{
+    if (self->hybrid)
+        return hybrid_step(&self->h, stamp, stamp_ok, r, out);
+    Opt sensors[N_VALIDATED] = {r->gyro, r->acc, r->grf_z, r->torque};
+    return filter_step(&self->h.filter, stamp, stamp_ok, sensors, NULL, 0, NULL, out);
+}
+
 static PyObject *Estimator_step(Estimator *self, PyObject *m)
 {
     Reading r;
     Output out;
     double stamp;
-    int stamp_ok, status;
+    int stamp_ok;
     memset(&r, 0, sizeof r);
     if (read_stamp(m, self->hybrid, &stamp, &stamp_ok) < 0 || read_measurement(self, m, &r) < 0)
         return NULL;
-    if (self->hybrid) {
-        status = hybrid_step(&self->h, stamp, stamp_ok, &r, &out);
-    } else {
-        Opt sensors[N_VALIDATED] = {r.gyro, r.acc, r.grf_z, r.torque};
-        status = filter_step(&self->h.filter, stamp, stamp_ok, sensors, NULL, 0, NULL, &out);
+    return step_reading(self, stamp, stamp_ok, &r, &out) == OK ? build_estimate(self, &out) : NULL;
+}
+
+/* step_many: the columns of values and present, in Reading's order; present has one more, EMG. */
+enum { B_GYRO, B_ACC, B_GRF_Z, B_GRF_X, B_TORQUE, B_KNEE, N_BATCH_VALUES };
+#define SUM_SAFE_ABS 1e300      /* interface.SUM_SAFE_ABS: 9 entries this large sum to a finite number */
+
+/* A C-contiguous buffer of rows (x cols; 0: 1-d; -1: any count) items of `format` ('d'
+ * float64, '?' bool). */
+static int batch_buffer(PyObject *obj, Py_buffer *view, int flags, Py_ssize_t rows, Py_ssize_t cols,
+                        char format, const char *what)
+{
+    if (PyObject_GetBuffer(obj, view, flags | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    const char *f = view->format ? view->format : "B";
+    if (*f == '@' || *f == '=')
+        f++;
+    int ok = f[0] == format && f[1] == '\0' && view->itemsize == (format == 'd' ? 8 : 1)
+             && view->ndim == (cols ? 2 : 1) && view->shape[0] == rows
+             && (cols <= 0 || view->shape[1] == cols);
+    if (!ok) {
+        PyBuffer_Release(view);
+        PyErr_Format(PyExc_ValueError, "native estimator: step_many: %s must be a contiguous %s array "
+                     "of %zd rows", what, format == 'd' ? "float64" : "bool", rows);
+        return -1;
     }
-    return status == OK ? build_estimate(self, &out) : NULL;
+    return 0;
+}
+
+/* True if an estimate is finite as interface.estimate_is_finite decides it without numpy's sum:
+ * every field finite, every covariance entry at most SUM_SAFE_ABS. */
+static int surely_finite(const Output *o)
+{
+    if (!(isfinite(o->theta) && isfinite(o->theta_dot) && isfinite(o->grf_z) && isfinite(o->torque)))
+        return 0;
+    for (int i = 0; i < 9; i++)
+        if (!(fabs(o->cov[i]) <= SUM_SAFE_ABS))
+            return 0;
+    return 1;
+}
+
+enum { V_STAMPS, V_VALUES, V_PRESENT, V_EMG, V_OUT, N_VIEWS };
+
+/* step_many(stamps, values, present, emg, out, start) -> (stop, error): the steps of rows
+ * start, start + 1, ... as step() on the Measurements they hold, each estimate into its row of
+ * out (stamp, theta, theta_dot, grf_z, torque, covariance row-major). Stops after a row whose
+ * estimate is not surely finite (the caller checks it) and at a row whose step raises:
+ * stop = the index after the last row written, error = None or that exception. */
+static PyObject *Estimator_step_many(Estimator *self, PyObject *args)
+{
+    PyObject *obj[N_VIEWS];
+    Py_ssize_t start;
+    if (!PyArg_ParseTuple(args, "OOOOOn", &obj[V_STAMPS], &obj[V_VALUES], &obj[V_PRESENT], &obj[V_EMG],
+                          &obj[V_OUT], &start))
+        return NULL;
+    static const char *const what[N_VIEWS] = {"stamps", "values", "present", "emg", "out"};
+    static const char format[N_VIEWS] = {'d', 'd', '?', 'd', 'd'};
+    const Py_ssize_t cols[N_VIEWS] = {0, N_BATCH_VALUES, N_BATCH_VALUES + 1, -1, 14};
+    Py_buffer view[N_VIEWS];
+    Py_ssize_t n = PyObject_Length(obj[V_STAMPS]);
+    if (n < 0)
+        return NULL;
+    for (int k = 0; k < N_VIEWS; k++)
+        if (batch_buffer(obj[k], &view[k], k == V_OUT ? PyBUF_WRITABLE : PyBUF_SIMPLE, n, cols[k],
+                         format[k], what[k]) < 0) {
+            while (k-- > 0)
+                PyBuffer_Release(&view[k]);
+            return NULL;
+        }
+    const double *t = view[V_STAMPS].buf, *v = view[V_VALUES].buf, *e = view[V_EMG].buf;
+    const unsigned char *has = view[V_PRESENT].buf;
+    double *o = view[V_OUT].buf;
+    Py_ssize_t emg_cols = view[V_EMG].shape[1];
+    Py_ssize_t emg_size = self->hybrid ? self->h.lstm.features.emg_size : 0;
+    PyObject *error = NULL;
+    Py_ssize_t i = start < 0 ? 0 : start;
+    for (; i < n; i++) {
+        const double *row = v + i * N_BATCH_VALUES;
+        const unsigned char *p = has + i * (N_BATCH_VALUES + 1);
+        Reading r;
+        Output est;
+        memset(&r, 0, sizeof r);
+        Opt *opts[N_BATCH_VALUES] = {&r.gyro, &r.acc, &r.grf_z, &r.grf_x, &r.torque, &r.knee};
+        for (int k = 0; k < N_BATCH_VALUES; k++) {
+            opts[k]->has = p[k] != 0;
+            opts[k]->v = p[k] ? row[k] : 0.0;
+        }
+        if (!p[N_BATCH_VALUES])
+            r.emg_state = EMG_ABSENT;
+        else if (emg_cols != emg_size || emg_cols > EMG_MAX)
+            r.emg_state = EMG_INVALID;
+        else {
+            r.emg_state = EMG_VALUES;
+            memcpy(r.emg, e + i * emg_cols, (size_t)emg_cols * sizeof(double));
+        }
+        if (step_reading(self, t[i], isfinite(t[i]), &r, &est) != OK) {
+            PyObject *type, *value, *traceback;
+            PyErr_Fetch(&type, &value, &traceback);
+            PyErr_NormalizeException(&type, &value, &traceback);
+            if (traceback != NULL && value != NULL)
+                PyException_SetTraceback(value, traceback);
+            Py_XDECREF(type);
+            Py_XDECREF(traceback);
+            error = value != NULL ? value : PyObject_CallOneArg(PyExc_SystemError, Py_None);
+            break;
+        }
+        double *dst = o + i * 14;
+        dst[0] = est.stamp;
+        dst[1] = est.theta;
+        dst[2] = est.theta_dot;
+        dst[3] = est.grf_z;
+        dst[4] = est.torque;
+        memcpy(dst + 5, est.cov, 9 * sizeof(double));
+        if (!surely_finite(&est)) {
+            i++;
+            break;
+        }
+    }
+    for (int k = 0; k < N_VIEWS; k++)
+        PyBuffer_Release(&view[k]);
+    return error == NULL ? Py_BuildValue("(nO)", i, Py_None) : Py_BuildValue("(nN)", i, error);
 }
 
 static PyObject *Estimator_reset(Estimator *self, PyObject *unused)
@@ -685,6 +808,8 @@ static PyObject *Estimator_state(Estimator *self, PyObject *unused)
 
 static PyMethodDef Estimator_methods[] = {
     {"step", (PyCFunction)Estimator_step, METH_O, "step(m) -> Estimate: one estimator step on Measurement m."},
+    {"step_many", (PyCFunction)Estimator_step_many, METH_VARARGS,
+     "step_many(stamps, values, present, emg, out, start) -> (stop, error): step() on rows of arrays."},
     {"reset", (PyCFunction)Estimator_reset, METH_NOARGS, "Forget everything; the next step starts from the prior."},
     {"counters", (PyCFunction)Estimator_counters, METH_NOARGS,
      "(counts, covariance repairs, last joint NIS, [(order, kind, sensor, value)]) for health."},

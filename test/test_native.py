@@ -15,7 +15,8 @@ from ankle_estimator.core.calibration import Calibration
 from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_estimator.interface import Estimate, Measurement
-from ankle_estimator.core.native import NativeHybridEstimator, NativeUKFEstimator
+from ankle_estimator.core.native import (ESTIMATE_COLUMNS, NativeHybridEstimator, NativeUKFEstimator,
+                                         measurement_arrays)
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
@@ -318,3 +319,134 @@ def test_factory_backends():
         make_estimator('ukf', backend='c')
     with pytest.raises(ValueError, match='not input case II'):
         make_estimator('hybrid', input_case='II', model_path=str(make_estimator('hybrid').model.path))
+
+
+# ------------------------------------------------------------------------------ step_many
+def _step_all(est, ms):
+    """step() on each Measurement: the estimates as step_many's rows, the row of a step that
+    raised NaN (the exception kept)."""
+    rows, errors = np.full((len(ms), ESTIMATE_COLUMNS), NAN), {}
+    for k, m in enumerate(ms):
+        try:
+            e = est.step(m)
+        except Exception as exc:        # noqa: BLE001 -- compared with step_many's error
+            errors[k] = exc
+            continue
+        rows[k] = [e.stamp, e.theta, e.theta_dot, e.grf_z, e.torque, *e.covariance.ravel()]
+    return rows, errors
+
+
+def _step_many_all(est, ms):
+    """step_many over the arrays of ``ms``, called again after each early stop: (rows, errors,
+    where it stopped)."""
+    arrays = measurement_arrays(ms)
+    rows, errors, stops = np.full((len(ms), ESTIMATE_COLUMNS), NAN), {}, []
+    start = 0
+    while start < len(ms):
+        stop, error = est.step_many(*arrays, rows, start)
+        assert start < stop or error is not None
+        if error is not None:
+            errors[stop] = error
+            stop += 1
+        stops.append(stop)
+        start = stop
+    return rows, errors, stops
+
+
+def _without_odd_sized_emg(ms):
+    """odd_emg's faults that step_many's arrays can hold (an EMG of another size cannot)."""
+    return [m if m.emg is None or np.size(m.emg) == 4 else replace(m, emg=None) for m in ms]
+
+
+@pytest.mark.parametrize('estimator', ['ukf', 'hybrid'])
+@pytest.mark.parametrize('fault', list(FAULTS))
+def test_step_many_equals_step(estimator, fault, walk):
+    """step_many on arrays gives bitwise the estimates and the health of step() on each
+    Measurement, clean and with every fault, in one call."""
+    ms = _without_odd_sized_emg(FAULTS[fault](walk))
+    one, many = make_estimator(estimator), make_estimator(estimator)
+    expected, _ = _step_all(one, ms)
+    rows, errors, stops = _step_many_all(many, ms)
+    np.testing.assert_array_equal(rows, expected)
+    assert errors == {} and stops == [len(ms)]
+    assert one.health == many.health and one.state[0].tolist() == many.state[0].tolist()
+
+
+@pytest.mark.parametrize('case', ['I', 'II', 'III', 'imu_grf', 'imu_only'])
+def test_step_many_equals_step_in_every_input_case(case, walk):
+    ms = _without_odd_sized_emg(everything(walk))
+    one, many = make_estimator('hybrid', input_case=case), make_estimator('hybrid', input_case=case)
+    np.testing.assert_array_equal(_step_many_all(many, ms)[0], _step_all(one, ms)[0])
+    assert one.health == many.health
+
+
+@pytest.mark.parametrize('prior_variance', [1e301, INF])
+def test_step_many_stops_after_an_estimate_that_may_not_be_finite(prior_variance, walk, monkeypatch):
+    """A prior covariance of 1e301 (finite, beyond what step_many calls surely finite) or Inf
+    (the filter re-initializes to it at every step): step_many stops after every such estimate
+    (the caller's estimate_is_finite decides) and goes on from there as step() does."""
+    from ankle_estimator.core import native
+    real_spec = native._filter_spec
+    monkeypatch.setattr(native, '_filter_spec', lambda ukf: dict(
+        real_spec(ukf), P0=np.diag(np.full(ukf.n, prior_variance))))
+    ms = walk[:300]
+    one, many = NativeUKFEstimator(), NativeUKFEstimator()
+    with np.errstate(all='ignore'):
+        expected, _ = _step_all(one, ms)
+        rows, errors, stops = _step_many_all(many, ms)
+    np.testing.assert_array_equal(rows, expected)
+    suspect = ~(np.isfinite(expected).all(axis=1) & (np.abs(expected[:, 5:]) <= 1e300).all(axis=1))
+    assert suspect.sum() > 10 and errors == {}
+    assert stops == [k + 1 for k in np.flatnonzero(suspect)] + ([] if suspect[-1] else [len(ms)])
+    assert one.health == many.health
+
+
+def test_step_many_stops_at_a_step_that_raises(walk, monkeypatch):
+    """A Python call of the step that fails (the process model at a dt beyond 0.05 s: at the
+    stamp steps, and after them until one is short again): step_many returns that exception at
+    its row, the rows before written, and goes on from the next row as step() does after
+    raising."""
+    from ankle_estimator.core import native
+
+    def failing_at_gaps(ukf):
+        spec = real_spec(ukf)
+        process = spec['process']
+
+        def fails(dt):
+            if dt > 0.05:
+                raise RuntimeError(f'dt {dt}')
+            return process(dt)
+        return dict(spec, process=fails)
+    real_spec = native._filter_spec
+    monkeypatch.setattr(native, '_filter_spec', failing_at_gaps)
+    ms = [replace(m, stamp=m.stamp + (0.1 if k >= 300 else 0.0) + (0.2 if k >= 900 else 0.0))
+          for k, m in enumerate(walk)]
+    one, many = NativeUKFEstimator(), NativeUKFEstimator()
+    expected, expected_errors = _step_all(one, ms)
+    rows, errors, stops = _step_many_all(many, ms)
+    assert sorted(errors) == sorted(expected_errors) and min(errors) == 300 and 900 in errors
+    assert [str(e) for e in errors.values()] == [str(e) for e in expected_errors.values()]
+    assert all(isinstance(e, RuntimeError) for e in errors.values())
+    assert stops == [k + 1 for k in sorted(errors)] + [len(ms)]
+    np.testing.assert_array_equal(rows, expected)
+    assert one.health == many.health
+
+
+def test_step_many_refuses_arrays_of_another_shape_or_type(walk):
+    est = make_estimator('hybrid')
+    stamps, values, present, emg = measurement_arrays(walk[:10])
+    out = np.zeros((10, ESTIMATE_COLUMNS))
+    for bad, match in [((stamps[:9], values, present, emg, out), 'values'),
+                       ((stamps, values.astype(np.float32), present, emg, out), 'values'),
+                       ((stamps, values, present.astype(np.uint8), emg, out), 'present'),
+                       ((stamps, values, present, emg, np.zeros((10, 13))), 'out'),
+                       ((stamps, values, present, emg, out[::-1]), 'contiguous'),
+                       ((stamps, values.T.copy(), present, emg, out), 'values')]:
+        with pytest.raises((ValueError, BufferError), match=match):
+            est.step_many(*bad)
+    out.flags.writeable = False
+    with pytest.raises((ValueError, BufferError)):
+        est.step_many(stamps, values, present, emg, out)
+    assert est.health['steps'] == 0
+    with pytest.raises(ValueError, match='EMG of size 3'):
+        measurement_arrays([replace(walk[0], emg=np.zeros(3))])

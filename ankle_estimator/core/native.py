@@ -8,6 +8,10 @@ same health counters, clean and under every fault kind).
   :class:`~ankle_estimator.core.filters.estimators.UnscentedKalmanFilterEstimator` (same constructor);
 * :class:`NativeHybridEstimator` -- drop-in for :class:`~ankle_estimator.core.hybrid.HybridEstimator`.
 
+Besides ``step(m)``, :meth:`_NativeEstimator.step_many` steps a whole sequence of measurements
+given as arrays (:func:`measurement_arrays`) in one C call, through the same C step: what the
+replay uses where it has every measurement of a span at once.
+
 Both build the Python reference object once and hand the C code everything model-specific
 from it: the state size, F(dt), u(dt), Q(dt) (``ProcessModel``, called back for each new dt:
 ~10 us, so stamps with jitter, a new dt at every step, cost that at every step),
@@ -45,6 +49,41 @@ SENSOR_MEASUREMENTS = ('gyro', 'acc_load', 'grf', 'grf_torque', 'theta', 'lstm_t
 PSEUDO_MEASUREMENTS = {'lstm_theta': 'theta', 'lstm_grf': 'grf'}
 #: enum Group of native.h.
 GROUP_CODES = {'imu': 0, 'emg': 1, 'grf': 2, 'knee': 3}
+#: The Measurement fields of step_many's ``values`` columns (``present`` has one more: ``emg``).
+BATCH_FIELDS = ('gyro_y', 'acc_z', 'grf_z', 'grf_x', 'grf_torque_y', 'knee')
+#: step_many's ``out`` columns: the Estimate's stamp, theta, theta_dot, grf_z, torque, then its
+#: covariance row-major.
+ESTIMATE_COLUMNS = 5 + 9
+
+
+def measurement_arrays(measurements, emg_size: int = 4) -> tuple:
+    """(stamps (n,), values (n, 6) in :data:`BATCH_FIELDS` order, present (n, 7) bool, emg
+    (n, ``emg_size``)) of a sequence of Measurements, for step_many: each value as ``float()``
+    of it (as step reads it), absent (0.0, not present) where it is None; an EMG array raveled
+    in C order. Raises ValueError for an EMG of another size (step counts it as invalid; the
+    arrays cannot hold it) or a stamp that is no number."""
+    n = len(measurements)
+    stamps = np.empty(n)
+    values = np.zeros((n, len(BATCH_FIELDS)))
+    present = np.zeros((n, len(BATCH_FIELDS) + 1), bool)
+    emg = np.zeros((n, emg_size))
+    for i, m in enumerate(measurements):
+        stamps[i] = float(m.stamp)
+        for k, name in enumerate(BATCH_FIELDS):
+            value = getattr(m, name)
+            if value is not None:
+                values[i, k], present[i, k] = float(value), True
+        if m.emg is not None:
+            row = np.ravel(np.asarray(m.emg, dtype=float))
+            if row.size != emg_size:
+                raise ValueError(f'measurement {i}: EMG of size {row.size}, not {emg_size}')
+            emg[i], present[i, -1] = row, True
+    return stamps, values, present, emg
+
+
+def estimate_of_row(row: np.ndarray) -> Estimate:
+    """The Estimate of one row of step_many's ``out``."""
+    return Estimate(*row[:5].tolist(), row[5:].reshape(3, 3).copy())
 
 
 def _emg_values(emg) -> tuple:
@@ -176,6 +215,17 @@ class _NativeEstimator:
     def step(self, m: Measurement) -> Estimate:
         """Fuse what arrived at ``m.stamp`` and return the estimate for that stamp (a new Estimate)."""
         return self._core.step(m)
+
+    def step_many(self, stamps: np.ndarray, values: np.ndarray, present: np.ndarray, emg: np.ndarray,
+                  out: np.ndarray, start: int = 0) -> tuple:
+        """:meth:`step` on rows ``start``, ``start + 1``, ... of the arrays of
+        :func:`measurement_arrays` (contiguous: float64, ``present`` bool), each estimate
+        written to its row of ``out`` (float64, (n, :data:`ESTIMATE_COLUMNS`)), in one C call.
+        Returns ``(stop, error)``: ``stop`` the index after the last row written. It stops early
+        after a row whose estimate may not be finite (a field not finite, or a covariance
+        entry beyond 1e300: the caller decides with interface.estimate_is_finite), and at a
+        row whose step raises (``error``: that exception, the row not written; else None)."""
+        return self._core.step_many(stamps, values, present, emg, out, start)
 
     def reset(self) -> None:
         """Forget everything (state, body mass, counters); the next step starts from the prior."""
