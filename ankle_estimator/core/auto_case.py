@@ -24,7 +24,10 @@ from collections import deque
 import dataclasses
 from typing import Callable, Dict, Iterable, Optional
 
+import numpy as np
+
 from ankle_estimator.contract import CASE_SENSORS
+from ankle_estimator.core.native import BATCH_FIELDS
 from ankle_estimator.interface import Estimate, Measurement
 
 AUTO = 'auto'
@@ -48,9 +51,15 @@ def delivered(m: Measurement) -> tuple:
             + (('emg',) if m.emg is not None else ()))
 
 
+#: the column of step_many's ``present`` that says a sensor delivered (as :func:`delivered`)
+_DELIVERED_COLUMN = {'grf': BATCH_FIELDS.index('grf_z'), 'knee': BATCH_FIELDS.index('knee'),
+                     'emg': len(BATCH_FIELDS)}
 #: per input case, the Measurement fields of the sensors it does not use, all None
 _UNUSED = {case: {f: None for s, names in _FIELDS.items() if s not in sensors for f in names}
            for case, sensors in CASE_SENSORS.items()}
+#: per input case, the columns of step_many's ``present`` it keeps (:func:`for_case` on arrays)
+_KEPT_COLUMNS = {case: np.array([name not in unused for name in BATCH_FIELDS + ('emg',)])
+                 for case, unused in _UNUSED.items()}
 
 
 def for_case(m: Measurement, case: str) -> Measurement:
@@ -90,6 +99,45 @@ class SensorPresence:
             elif silent <= timeouts[s] and t - self._run[s] >= BACK_AFTER_S:
                 self.available = available = available | {s}
         return available
+
+
+    def scan(self, stamps: np.ndarray, present: np.ndarray) -> tuple:
+        """What :meth:`update` would do on the rows of step_many arrays (stamps increasing, as
+        on one timeline), without doing it: (the first row at which the available sensors
+        would change, len(stamps) if none; per sensor its (latest stamp, start of its run)
+        after each row, None where it has none yet)."""
+        n = len(stamps)
+        rows = np.arange(n)
+        first_change, after = n, {}
+        for s, column in _DELIVERED_COLUMN.items():
+            got = present[:, column]
+            if s not in self._last and not got.any():
+                continue
+            tracked = s in self._last
+            latest = np.maximum.accumulate(np.where(got, rows, -1))
+            last = np.where(latest >= 0, stamps[np.maximum(latest, 0)], self._last.get(s, np.nan))
+            has = (latest >= 0) | tracked
+            before = np.concatenate(([self._last.get(s, np.nan)], last[:-1]))
+            known = np.concatenate(([tracked], has[:-1]))
+            starts = got & (~known | (stamps - before > self.timeouts[s]))
+            run_row = np.maximum.accumulate(np.where(starts, rows, -1))
+            run = np.where(run_row >= 0, stamps[np.maximum(run_row, 0)], self._run.get(s, np.nan))
+            silent = stamps - last
+            if s in self.available:
+                change = has & (silent > self.timeouts[s] + self.switch_after_s)
+            else:
+                change = has & (silent <= self.timeouts[s]) & (stamps - run >= BACK_AFTER_S)
+            if change.any():
+                first_change = min(first_change, int(np.argmax(change)))
+            after[s] = (last, run, has)
+        return first_change, after
+
+    def advance(self, scanned: dict, row: int) -> None:
+        """Take the state after ``row`` of a :meth:`scan` (its rows stepped, no change among
+        them), as :meth:`update` on each would have left it."""
+        for s, (last, run, has) in scanned.items():
+            if has[row]:
+                self._last[s], self._run[s] = float(last[row]), float(run[row])
 
 
 class AutoCaseEstimator:
@@ -160,6 +208,47 @@ class AutoCaseEstimator:
         while t - self._history[0].stamp > HISTORY_S:
             self._history.popleft()
         return self.active.step(for_case(m, self.case))
+
+    def step_many(self, stamps: np.ndarray, values: np.ndarray, present: np.ndarray,
+                  emg: np.ndarray, out: np.ndarray, start: int = 0, measurements=None) -> tuple:
+        """:meth:`step` on rows ``start``, ... of step_many arrays
+        (:func:`ankle_estimator.core.native.measurement_arrays` of ``measurements``, the same
+        Measurements, which the history keeps), as the running estimator's ``step_many`` (which
+        it must have; its return value and early stops). The rows over which the case cannot
+        change go to it at once (the unused sensors' values masked as :func:`for_case`); a row
+        at which it may change (the first of a timeline, start-up, a sensor lost or back) is
+        stepped alone by :meth:`step`."""
+        n = len(stamps)
+        if start >= n:
+            return start, None
+        if self._start is None or not self._chosen:
+            return self._step_one(measurements, out, start)
+        change, scanned = self._presence.scan(stamps[start:], present[start:])
+        if change == 0:
+            return self._step_one(measurements, out, start)
+        stop = start + change
+        done, error = self.active.step_many(stamps[start:stop], values[start:stop],
+                                            present[start:stop] & _KEPT_COLUMNS[self.case],
+                                            emg[start:stop], out[start:stop])
+        taken = done + (error is not None)      # rows the presence and history took already
+        if taken:
+            self._presence.advance(scanned, taken - 1)
+            self._history.extend(measurements[start:start + taken])
+            t = self._history[-1].stamp
+            while t - self._history[0].stamp > HISTORY_S:
+                self._history.popleft()
+        return start + done, error
+
+    def _step_one(self, measurements, out: np.ndarray, row: int) -> tuple:
+        """:meth:`step` on ``measurements[row]``, its estimate into ``out[row]``: (row + 1,
+        None), or (row, the exception it raised)."""
+        try:
+            e = self.step(measurements[row])
+        except Exception as exc:   # noqa: BLE001 -- returned as step_many returns it
+            return row, exc
+        out[row, :5] = e.stamp, e.theta, e.theta_dot, e.grf_z, e.torque
+        out[row, 5:] = np.ravel(e.covariance)
+        return row + 1, None
 
     def _switch(self, case: str, stamp: float, reason: str) -> None:
         source = getattr(self.active, 'body_mass_source', None)

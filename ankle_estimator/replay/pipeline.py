@@ -36,12 +36,15 @@ import sys
 import warnings
 from collections import deque
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Optional, Tuple
 
 import numpy as np
 
 from ankle_estimator import contract as c
+from ankle_estimator.core.auto_case import AutoCaseEstimator
+from ankle_estimator.core.native import ESTIMATE_COLUMNS, estimate_of_row, measurement_arrays
 from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset,
                                        output_problems, report_problems, report_rates,
                                        sensor_statuses, valid_values)
@@ -141,8 +144,13 @@ class NodePipeline:
     estimator step per accepted IMU sample, the node's resets and counters."""
 
     def __init__(self, estimator, config: NodeConfig, imu_stamp_ns: np.ndarray,
-                 imu_log_ns: np.ndarray, imu_gyro: list, imu_acc: list, imu_frames=None):
+                 imu_log_ns: np.ndarray, imu_gyro: list, imu_acc: list, imu_frames=None,
+                 batch: bool = False):
         self.estimator, self.config = estimator, config
+        # batch: the samples' Measurements are stepped later, many in one step_many call, when
+        # something needs the estimates (diagnostics, the end); (imu index, Measurement, starts
+        # a new timeline) of those not stepped yet
+        self._deferred: Optional[list] = [] if batch else None
         self.assembler = MeasurementAssembler(config.sync)
         self._stamp = stamp_seconds(imu_stamp_ns).tolist()
         self._log_ns = imu_log_ns.tolist()
@@ -151,7 +159,7 @@ class NodePipeline:
         self._estimator_resets = 0      # the estimator's own re-initializations before resets
         self.max_wait_ns = int(round(config.max_wait_s * 1e9))
         self.pending: Optional[int] = None
-        self.rows: list = []            # (imu index, Estimate)
+        self.rows = _Estimates()
         self.diagnostics: list = []
         self.skipped = self.nonfinite = self.time_jumps = self.errors = 0
         self.last_error = ''
@@ -299,6 +307,8 @@ class NodePipeline:
                                   now=log_ns * 1e-9)
         if m is None:
             self.skipped += 1
+        elif self._deferred is not None:
+            self._deferred.append((i, m, self.assembler.jumped))
         else:
             if self.assembler.jumped:
                 self.time_jumps += 1
@@ -316,8 +326,46 @@ class NodePipeline:
                 self.skipped += 1
                 self._reset()
             elif est is not None:
-                self.rows.append((i, est))
+                self.rows.append(i, est)
         self._maybe_diagnostics(log_ns)
+
+    def _flush(self) -> None:
+        """Step the deferred samples as :meth:`process_pending` steps each, many at a time
+        through the estimator's ``step_many``: a new timeline resets the estimator before its
+        sample; an estimate that is not finite (``estimate_is_finite``, on the row at which
+        step_many stopped early) and a step that raises are handled as there."""
+        items, self._deferred = self._deferred, []
+        if not items:
+            return
+        index = np.array([i for i, _, _ in items], np.int64)
+        measurements = [m for _, m, _ in items]
+        arrays = measurement_arrays(measurements)
+        out = np.empty((len(items), ESTIMATE_COLUMNS))
+        step_many = self.estimator.step_many
+        if isinstance(self.estimator, AutoCaseEstimator):
+            step_many = partial(step_many, measurements=measurements)
+        timelines = [k for k, (_, _, jumped) in enumerate(items) if jumped and k] + [len(items)]
+        row = 0
+        for end in timelines:
+            if items[row][2]:
+                self.time_jumps += 1
+                self._reset()
+            while row < end:
+                stop, error = step_many(*(a[:end] for a in arrays), out[:end], row)
+                if stop > row and not estimate_is_finite(estimate_of_row(out[stop - 1])):
+                    self.rows.extend(index[row:stop - 1], out[row:stop - 1])
+                    self.nonfinite += 1
+                    self.skipped += 1
+                    self._reset()
+                else:
+                    self.rows.extend(index[row:stop], out[row:stop])
+                row = stop
+                if error is not None:
+                    self._reset()
+                    self.errors += 1
+                    self.skipped += 1
+                    self.last_error = f'imu: {type(error).__name__}: {error}'
+                    row += 1
 
     def _reset(self) -> None:
         """Reset the estimator, keeping the count of its own re-initializations (as the node)."""
@@ -330,7 +378,11 @@ class NodePipeline:
             self._next_diag_ns = log_ns + self._period_ns
             self._rate_ns = log_ns
             return
-        if log_ns < self._next_diag_ns or not self.rows:
+        if log_ns < self._next_diag_ns:
+            return
+        if self._deferred:
+            self._flush()
+        if not self.rows:
             return
         periods = (log_ns - self._next_diag_ns) // self._period_ns + 1
         self._next_diag_ns += periods * self._period_ns
@@ -339,7 +391,9 @@ class NodePipeline:
 
     def _last_diagnostics(self, log_ns: Optional[int]) -> None:
         """At the end of the bag: /diagnostics for what the last period did not report (the
-        whole bag if it was shorter than one period)."""
+        whole bag if it was shorter than one period); the deferred samples stepped first."""
+        if self._deferred:
+            self._flush()
         if log_ns is not None and self.rows and log_ns != self._last_diag_ns:
             self.diagnostics.append(DiagnosticsRecord(len(self.rows) - 1, self.statuses(log_ns)))
 
@@ -462,16 +516,20 @@ class ReplayInput:
 
 
 def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
-                   match: str = 'stamp') -> ReplayResult:
+                   match: str = 'stamp', batch: bool = True) -> ReplayResult:
     """Run ``estimator`` (reset first) over the sensor topics of ``bag`` (a BagData or its
-    :class:`ReplayInput`) as the node would; ``match``: 'stamp' or 'log' (module doc)."""
+    :class:`ReplayInput`) as the node would; ``match``: 'stamp' or 'log' (module doc).
+    ``batch``: step an estimator that has ``step_many`` (the native ones, and ``input_case:
+    auto`` running them) many samples at a time (the same estimates, see
+    :meth:`NodePipeline._flush`); False: one ``step`` per sample, as the node."""
     if match not in MATCH_MODES:
         raise ValueError(f'match {match!r}; allowed: {", ".join(MATCH_MODES)}')
     prepared = bag if isinstance(bag, ReplayInput) else ReplayInput(bag)
     estimator.reset()
     frames = config.sync.frames
     pipe = NodePipeline(estimator, config, *prepared.imu[:4],
-                        _unless_all(prepared.imu[4], frames.get('imu', '')))
+                        _unless_all(prepared.imu[4], frames.get('imu', '')),
+                        batch=batch and can_step_many(estimator))
     values = {}
     for kind, (sensor, stamps, data, ids) in prepared.values.items():
         data, checked = prepared.checked(kind, data, config.sync.limits)
@@ -483,9 +541,15 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
     finally:
         if bar is not None:
             bar.close()
-    imu = prepared.bag.imu
-    return ReplayResult(_series(pipe.rows, imu), np.array([i for i, _ in pipe.rows], np.int64),
-                        pipe.diagnostics, pipe.counters, pipe.assembler.report())
+    index, rows = pipe.rows.arrays()
+    return ReplayResult(_series(index, rows, prepared.bag.imu), index, pipe.diagnostics,
+                        pipe.counters, pipe.assembler.report())
+
+
+def can_step_many(estimator) -> bool:
+    """True if ``estimator`` steps arrays of measurements (a native estimator, or
+    ``input_case: auto`` running one)."""
+    return callable(getattr(getattr(estimator, 'active', estimator), 'step_many', None))
 
 
 def _unless_all(frame_ids, expected: str):
@@ -504,16 +568,48 @@ def _progress_bar(total: int, enabled: bool):
                 dynamic_ncols=True)
 
 
-def _series(rows: list, imu) -> EstimateSeries:
-    index = np.array([i for i, _ in rows], np.int64)
+class _Estimates:
+    """The estimates published, in order: one (imu index, Estimate) at a time or many as an
+    array of step_many's rows (:data:`~ankle_estimator.core.native.ESTIMATE_COLUMNS`)."""
+
+    def __init__(self):
+        self._chunks: list = []     # (imu index, Estimate) or (imu indices, rows)
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, i: int, est: Estimate) -> None:
+        self._chunks.append((i, est))
+        self._count += 1
+
+    def extend(self, index: np.ndarray, rows: np.ndarray) -> None:
+        if len(index):
+            self._chunks.append((index, rows))
+            self._count += len(index)
+
+    def arrays(self) -> tuple:
+        """(imu index (n,), rows (n, 14)) of every estimate."""
+        index, rows = [np.zeros(0, np.int64)], [np.zeros((0, ESTIMATE_COLUMNS))]
+        for i, x in self._chunks:
+            if isinstance(x, np.ndarray):
+                index.append(i)
+                rows.append(x)
+            else:
+                index.append(np.array([i], np.int64))
+                rows.append(np.array([[x.stamp, x.theta, x.theta_dot, x.grf_z, x.torque,
+                                       *np.ravel(x.covariance)]], float))
+        return np.concatenate(index), np.concatenate(rows)
+
+
+def _series(index: np.ndarray, rows: np.ndarray, imu) -> EstimateSeries:
     stamp = imu.stamp_ns[index]
     sec, nanosec = np.divmod(stamp, 1_000_000_000)
-    ests = [e for _, e in rows]
-    column = {k: np.array([getattr(e, k) for e in ests], float)
-              for k in ('theta', 'theta_dot', 'grf_z', 'torque')}
-    cov = np.array([e.covariance for e in ests], float).reshape(len(ests), 3, 3)
+    column = {k: rows[:, 1 + j].copy() for j, k in enumerate(('theta', 'theta_dot', 'grf_z',
+                                                               'torque'))}
     return EstimateSeries(sec.astype(np.int32), nanosec.astype(np.uint32),
-                          imu.log_ns[index].astype(np.int64), covariance=cov, **column)
+                          imu.log_ns[index].astype(np.int64),
+                          covariance=rows[:, 5:].reshape(len(rows), 3, 3).copy(), **column)
 
 
 def build_estimator(config: NodeConfig, calibration=None, sensors=None, on_switch=None):

@@ -1,0 +1,191 @@
+"""The replay's batch stepping (issue 15): the samples' measurements stepped many at a time
+through the native estimators' ``step_many`` (``replay_bagdata(batch=True)``, what
+``ankle_replay`` runs) write the same output bag (every decoded message of every topic) and the
+same counters, reports and input-case lines as one ``step`` per sample (``batch=False``, what
+the node runs), on bags that make it take each of its other ways: a new timeline (a restarted
+clock, a looped bag), ``input_case: auto`` switching down and back, every message fault, an
+estimate that may not be finite, an estimator that raises, an estimator without step_many."""
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+
+from ankle_estimator.core import native
+from ankle_estimator.io.bags import write_trial_bag
+from ankle_estimator.replay import cli, pipeline
+from ankle_sim.cohort import get_subject
+from ankle_sim.sensors import Faults
+from ankle_sim.simulate import simulate_trial
+from test_faults import MESSAGE_FAULTS, _at, shift_stamps, trial_messages, write_bag
+from test_replay import read_output
+
+
+@pytest.fixture(scope='module')
+def walk():
+    return simulate_trial(get_subject(1), 'walk', 3.0, duration_s=9.0, seed=11)
+
+
+@pytest.fixture(scope='module')
+def bags(walk, tmp_path_factory):
+    folder = tmp_path_factory.mktemp('batch')
+    msgs = trial_messages(walk)
+    storm = msgs
+    for i, (fault, _, _) in enumerate(MESSAGE_FAULTS.values()):
+        storm = _at(fault, 40 * i - 400)(storm)
+    outage = simulate_trial(get_subject(2), 'walk', 3.0, duration_s=14.0, seed=6,
+                            faults=Faults(dropout_windows=[(3.0, 9.5)], random_dropouts=1))
+    looped = msgs + [dataclasses.replace(m, log_ns=m.log_ns + 10**10, k=m.k + walk.n)
+                     for m in msgs]
+    return {'clean': write_bag(folder / 'clean', msgs),
+            'every_message_fault': write_bag(folder / 'storm', storm),
+            'restarted_clock': write_bag(folder / 'restarted', shift_stamps(msgs, 900, -5 * 10**9)),
+            'looped': write_bag(folder / 'looped', looped),
+            'outage_auto_switch': write_trial_bag(folder / 'outage', outage)}
+
+
+def _same(a, b) -> bool:
+    """Decoded messages (rosbags dataclasses, arrays, numbers) equal field by field, floats
+    exactly (NaN equal to NaN)."""
+    if dataclasses.is_dataclass(a):
+        return type(a) is type(b) and all(_same(getattr(a, f.name), getattr(b, f.name))
+                                          for f in dataclasses.fields(a))
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b, True)
+    if isinstance(a, float):
+        return a == b or (a != a and b != b)
+    return a == b
+
+
+def _replay_both(bag, tmp_path, monkeypatch, **kwargs):
+    """(output bag decoded, ReplayResult) of ankle_replay's replay with batch stepping and
+    with one step per sample."""
+    out = {}
+    real = pipeline.replay_bagdata
+    for batch in (True, False):
+        monkeypatch.setattr(cli, 'replay_bagdata', functools.partial(real, batch=batch))
+        path = tmp_path / f'out_{batch}'
+        result = cli.replay(bag, path, progress=False, **kwargs)
+        out[batch] = read_output(path), result
+    return out[True], out[False]
+
+
+def assert_same_replays(fast, slow):
+    (fast_bag, fast_result), (slow_bag, slow_result) = fast, slow
+    assert fast_bag.keys() == slow_bag.keys()
+    for topic in slow_bag:
+        assert len(fast_bag[topic]) == len(slow_bag[topic]), topic
+        assert _same(fast_bag[topic], slow_bag[topic]), topic
+    assert _same(vars(fast_result.series), vars(slow_result.series))
+    assert np.array_equal(fast_result.imu_index, slow_result.imu_index)
+    assert fast_result.counters == slow_result.counters
+    assert fast_result.report == slow_result.report
+    assert fast_result.case_log == slow_result.case_log
+    assert _same([(d.index, d.statuses) for d in fast_result.diagnostics],
+                 [(d.index, d.statuses) for d in slow_result.diagnostics])
+
+
+@pytest.mark.parametrize('name', ['clean', 'every_message_fault', 'restarted_clock', 'looped',
+                                  'outage_auto_switch'])
+@pytest.mark.parametrize('estimator, input_case, match', [
+    ('hybrid', 'auto', 'stamp'), ('ukf', 'imu_grf', 'log'), ('hybrid', 'III', 'stamp')])
+def test_batch_stepping_writes_the_bag_of_one_step_per_sample(name, estimator, input_case, match,
+                                                               bags, tmp_path, monkeypatch):
+    fast, slow = _replay_both(bags[name], tmp_path, monkeypatch, estimator=estimator,
+                              input_case=input_case, match=match)
+    assert_same_replays(fast, slow)
+    counters = slow[1].counters
+    if name in ('restarted_clock', 'looped'):
+        assert counters['time_jumps'] >= 1
+    if name == 'outage_auto_switch' and input_case == 'auto':
+        assert any('lost' in line for line in slow[1].case_log)
+        assert any('back' in line for line in slow[1].case_log)
+
+
+def test_estimates_that_may_not_be_finite_and_estimator_errors(bags, tmp_path, monkeypatch):
+    """A UKF whose prior covariance is 1e301 and whose process model raises at every dt
+    beyond 10 ms (the stamp steps of a restarted clock): each estimate stops step_many early
+    (the replay checks it), each error is counted and resets the estimator, as per sample."""
+    real_spec = native._filter_spec
+
+    def spec(ukf):
+        values = real_spec(ukf)
+        process = values['process']
+
+        def failing(dt):
+            if dt > 0.01:
+                raise RuntimeError(f'no model for dt {dt:.3f} s')
+            return process(dt)
+        return dict(values, P0=np.diag(np.full(ukf.n, 1e301)), process=failing)
+    monkeypatch.setattr(native, '_filter_spec', spec)
+    fast, slow = _replay_both(bags['every_message_fault'], tmp_path, monkeypatch, estimator='ukf',
+                              input_case='imu_only')
+    assert_same_replays(fast, slow)
+    counters = slow[1].counters
+    assert counters['callback_errors'] > 0 and 'no model for dt' in counters['last_error']
+    assert slow[1].series.covariance.max() >= 1e301
+
+
+class _NaNAtSomeStamps:
+    """The native UKF, its estimate NaN at every 7th stamp of a second: step_many as the
+    native one (its early stop after such a row) on one row at a time."""
+    name = 'ukf'
+
+    def __init__(self):
+        self.inner = native.NativeUKFEstimator()
+
+    def reset(self):
+        self.inner.reset()
+
+    @property
+    def health(self):
+        return self.inner.health
+
+    @staticmethod
+    def _bad(stamp) -> bool:
+        return round(stamp * 200.0) % 200 % 7 == 3
+
+    def step(self, m):
+        e = self.inner.step(m)
+        return dataclasses.replace(e, theta=float('nan')) if self._bad(m.stamp) else e
+
+    def step_many(self, stamps, values, present, emg, out, start=0):
+        for i in range(start, len(stamps)):
+            end = i + 1
+            stop, error = self.inner.step_many(stamps[:end], values[:end], present[:end],
+                                               emg[:end], out[:end], i)
+            if error is not None:
+                return i, error
+            if self._bad(stamps[i]):
+                out[i, 1] = float('nan')
+                return end, None
+        return len(stamps), None
+
+
+def test_non_finite_estimates_are_dropped_and_reset_as_per_sample(bags):
+    bag = pipeline.read_input(bags['every_message_fault'])
+    config = pipeline.node_config('ukf', 'imu_only')
+    fast, slow = (pipeline.replay_bagdata(bag, _NaNAtSomeStamps(), config, batch=batch)
+                  for batch in (True, False))
+    assert pipeline.can_step_many(_NaNAtSomeStamps())
+    assert slow.counters['nonfinite_estimates'] > 100
+    assert fast.counters == slow.counters and fast.report == slow.report
+    assert _same(vars(fast.series), vars(slow.series))
+    assert _same([(d.index, d.statuses) for d in fast.diagnostics],
+                 [(d.index, d.statuses) for d in slow.diagnostics])
+
+
+def test_only_estimators_with_step_many_are_batched(bags):
+    """The native estimators and input_case auto running them step in batches; the Python
+    ones (kf, ekf, lstm, a Python UKF) one sample at a time."""
+    for name, backend, batched in [('hybrid', None, True), ('ukf', None, True), ('kf', None, False),
+                                   ('ekf', None, False), ('ukf', 'python', False)]:
+        params = {} if backend is None else {'backend': backend}
+        for case in ('auto', 'imu_grf'):
+            config = pipeline.node_config(name, case, parameters=params)
+            estimator = pipeline.build_estimator(config, None, ('grf',))
+            assert pipeline.can_step_many(estimator) is batched, (name, backend, case)
