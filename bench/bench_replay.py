@@ -252,8 +252,10 @@ def main(argv=None) -> int:
         ' Breakdown (in one process, seconds; per IMU sample in '
         'brackets): read = io.bags reading and decoding the sensor topics; load = building the '
         'estimator (model files); pipeline = the node\'s per-message processing (sync '
-        'assembler, waiting rule, resets) with a do-nothing estimator; steps = the estimator\'s '
-        'own steps; write = packing and writing the output bag.', '',
+        'assembler, waiting rule, resets) with a do-nothing estimator, one step call per '
+        'sample; steps = the replay with the estimator minus that: its steps (the native ones '
+        'many samples per call, step_many, with the arrays they are given); write = packing '
+        'and writing the output bag.', '',
         'Reproduce: `.venv/bin/python bench/bench_replay.py --out docs/performance.md`',
         '',
         '| estimator | wall [s] | speed-up | CPU [s] | vs reference' + compare_head +

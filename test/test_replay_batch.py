@@ -189,3 +189,34 @@ def test_only_estimators_with_step_many_are_batched(bags):
             config = pipeline.node_config(name, case, parameters=params)
             estimator = pipeline.build_estimator(config, None, ('grf',))
             assert pipeline.can_step_many(estimator) is batched, (name, backend, case)
+
+
+def test_the_knee_checked_on_the_whole_topic_accepts_what_the_assembler_accepts():
+    """ReplayInput checks the knee messages that name only the knee at once: each is accepted
+    (with the same value) exactly when the assembler's own check accepts it; the others are
+    left to the check per message."""
+    from ankle_estimator.core.sync import Limits, _knee_value
+    from ankle_estimator.io.bags import BagData, Series
+    nan, inf = float('nan'), float('inf')
+    states = [(('knee',), [0.3], [], []), (('knee',), [nan], [], []), (('knee',), [3.5], [], []),
+              (('knee',), [-1.0], [], []), (('knee',), [3.0], [], []), (('knee',), [inf], [], []),
+              (('hip', 'knee'), [0.1, 0.2], [], []), (('knee',), [0.3], [0.0], []),
+              (('knee',), [0.3, 0.4], [], []), (('ankle',), [0.3], [], []), (('knee',), [], [], []),
+              (('knee',), np.array([0.25]), np.zeros(0), np.zeros(0)), (['knee'], [0.2], [], [])]
+    n = len(states)
+    joint = np.empty(n, object)
+    joint[:] = states
+    stamps = np.arange(1, n + 1, dtype=np.int64) * 5_000_000
+    imu = Series(stamps, stamps, {'gyro_y': np.zeros(n), 'acc_z': np.zeros(n)})
+    knee = Series(stamps, stamps, {'position': np.zeros(n), 'joint_state': joint})
+    prepared = pipeline.ReplayInput(BagData('knee', {pipeline.c.IMU: imu, pipeline.c.KNEE: knee}))
+    limits = Limits()
+    values, checked = prepared.checked(pipeline._KNEE, prepared.values[pipeline._KNEE][2], limits)
+    for state, value, ok in zip(states, values, checked):
+        expected, reason = _knee_value(state, limits)
+        if ok:
+            assert reason is None and value == expected and type(value) is float, state
+        else:
+            assert value is state, state        # left to the assembler, which checks it
+    assert checked == [True, False, False, True, True, False, False, False, False, False, False,
+                       True, True]

@@ -26,6 +26,7 @@ pseudo-measurements are built in), and ``ukf_backend='filterpy'`` (the factory g
 Python estimator for it).
 """
 import functools
+import operator
 from typing import Optional
 
 import numpy as np
@@ -61,24 +62,42 @@ def measurement_arrays(measurements, emg_size: int = 4) -> tuple:
     (n, ``emg_size``)) of a sequence of Measurements, for step_many: each value as ``float()``
     of it (as step reads it), absent (0.0, not present) where it is None; an EMG array raveled
     in C order. Raises ValueError for an EMG of another size (step counts it as invalid; the
-    arrays cannot hold it) or a stamp that is no number."""
+    arrays cannot hold it), TypeError or ValueError for a stamp that is no number."""
     n = len(measurements)
-    stamps = np.empty(n)
-    values = np.zeros((n, len(BATCH_FIELDS)))
+    table = np.array([_FIELDS_OF(m) for m in measurements], dtype=object).reshape(
+        n, 1 + len(BATCH_FIELDS))
+    given = table != None       # noqa: E711 -- elementwise: the fields that are not None
     present = np.zeros((n, len(BATCH_FIELDS) + 1), bool)
+    present[:, :-1] = given[:, 1:]
+    values = np.where(given[:, 1:], table[:, 1:], 0.0).astype(float)
     emg = np.zeros((n, emg_size))
-    for i, m in enumerate(measurements):
-        stamps[i] = float(m.stamp)
-        for k, name in enumerate(BATCH_FIELDS):
-            value = getattr(m, name)
-            if value is not None:
-                values[i, k], present[i, k] = float(value), True
-        if m.emg is not None:
-            row = np.ravel(np.asarray(m.emg, dtype=float))
-            if row.size != emg_size:
-                raise ValueError(f'measurement {i}: EMG of size {row.size}, not {emg_size}')
-            emg[i], present[i, -1] = row, True
-    return stamps, values, present, emg
+    rows = [(i, m.emg) for i, m in enumerate(measurements) if m.emg is not None]
+    if rows:
+        index, arrays = zip(*rows)
+        index = list(index)
+        emg[index] = _emg_rows(arrays, emg_size, index)
+        present[index, -1] = True
+    return table[:, 0].astype(float), values, present, emg
+
+
+_FIELDS_OF = operator.attrgetter('stamp', *BATCH_FIELDS)
+
+
+def _emg_rows(arrays, emg_size: int, index: list) -> np.ndarray:
+    """The EMG values raveled in C order, one row each (at once where they all have one shape)."""
+    try:
+        stacked = np.array(arrays, dtype=float)
+        if stacked.size == len(arrays) * emg_size and stacked.ndim > 1 and \
+                stacked[0].size == emg_size:
+            return stacked.reshape(len(arrays), emg_size)
+    except ValueError:          # of different shapes: each on its own
+        pass
+    flat = [np.ravel(np.asarray(e, dtype=float)) for e in arrays]
+    wrong = next((i for i, e in zip(index, flat) if e.size != emg_size), None)
+    if wrong is not None:
+        raise ValueError(f'measurement {wrong}: EMG of size {flat[index.index(wrong)].size}, '
+                         f'not {emg_size}')
+    return np.array(flat)
 
 
 def estimate_of_row(row: np.ndarray) -> Estimate:

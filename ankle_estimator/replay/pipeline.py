@@ -27,6 +27,15 @@ Two ways to decide which sensor messages an IMU sample is fused with (``match``)
   logged more than ``max_wait_s`` after it arrives. Useful to see what a node that received the
   messages when the recorder did, with that ``max_wait_s``, would have missed.
 
+The estimator: the node steps it once per sample; so does the replay for the Python estimators.
+The native ones (``ukf``, ``hybrid``, and ``input_case: auto`` running them) it steps many samples
+per C call (:meth:`NodePipeline._flush`, ``step_many``): the samples' Measurements are kept until
+something needs their estimates (the next diagnostics, the end of the bag), then stepped as one
+step per sample would step them (resets at a new timeline, a non-finite estimate or an estimator
+error in the same places), so the output is the same (test/test_replay_batch.py,
+``replay_bagdata(batch=False)`` the per-sample oracle). The sync itself stays the node's, one
+message at a time.
+
 The replay (written by ``ankle_replay`` as a rosbag2 MCAP bag, :mod:`ankle_estimator.io.estimate_bag`) has one
 estimate per IMU sample that the node would estimate, with that sample's header stamp, and
 ``/diagnostics`` once per second of bag time and once at its end. The output depends only on
@@ -489,16 +498,27 @@ class ReplayInput:
             self._rows[_GRF] = np.column_stack([grf[k] for k in ('force_z', 'force_x', 'torque_y')])
         if emg is not None and 'data' in emg.values:    # NaN rows where not 4 values
             self._rows[_EMG] = emg['data']
+        if knee is not None:    # the knee position of the messages that hold only it, else NaN
+            self._rows[_KNEE] = np.array([
+                float(p[0]) if len(names) == 1 == len(p) and names[0] == c.KNEE_JOINT
+                and len(v) == 0 == len(e) else np.nan for names, p, v, e in self.values[_KNEE][2]])
         self._events = {}
 
     def checked(self, kind: int, values: list, limits) -> tuple:
         """(values, checked) of the messages of sensor ``kind``: ``checked[i]`` True where
-        message ``i`` passes the assembler's value check with ``limits`` (:func:`~ankle_estimator.
-        core.sync.valid_values`, on the whole topic), its value then the one the check accepts;
-        (values, None) for a sensor checked per message (the knee)."""
+        message ``i`` passes the assembler's value check with ``limits`` (on the whole topic:
+        :func:`~ankle_estimator.core.sync.valid_values`; the knee's where a message names only
+        the knee, with one position and no velocity or effort, its position within the limits),
+        its value then the one the check accepts; the others are checked per message."""
         rows = self._rows.get(kind)
         if rows is None:
             return values, None
+        if kind == _KNEE:
+            lo, hi = limits.knee
+            ok = np.isfinite(rows) & (lo <= rows) & (rows <= hi)
+            accepted = rows.tolist()
+            return [a if good else v for a, good, v in zip(accepted, ok.tolist(), values)], \
+                ok.tolist()
         sensor = 'grf' if kind == _GRF else 'emg'
         ok = valid_values(sensor, rows, limits)
         if kind == _EMG:        # the arrays the check makes (the GRF's tuples are its values)
