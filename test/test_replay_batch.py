@@ -4,7 +4,10 @@ through the native estimators' ``step_many`` (``replay_bagdata(batch=True)``, wh
 same counters, reports and input-case lines as one ``step`` per sample (``batch=False``, what
 the node runs), on bags that make it take each of its other ways: a new timeline (a restarted
 clock, a looped bag), ``input_case: auto`` switching down and back, every message fault, an
-estimate that may not be finite, an estimator that raises, an estimator without step_many."""
+estimate that may not be finite, an estimator that raises, an estimator without step_many.
+And the whole-bag sync (``whole_bag``, :mod:`ankle_estimator.replay.whole_bag`): where it is
+taken, the result of the assembler fed message by message; a bag that breaks one of its
+conditions is refused (with that condition named) and synced message by message."""
 import dataclasses
 import functools
 
@@ -17,7 +20,8 @@ from ankle_estimator.replay import cli, pipeline
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
-from test_faults import MESSAGE_FAULTS, _at, shift_stamps, trial_messages, write_bag
+from test_faults import (MESSAGE_FAULTS, NAN, _at, changed, modify, shift_stamps, trial_messages,
+                         write_bag)
 from test_replay import read_output
 
 
@@ -220,3 +224,93 @@ def test_the_knee_checked_on_the_whole_topic_accepts_what_the_assembler_accepts(
             assert value is state, state        # left to the assembler, which checks it
     assert checked == [True, False, False, True, True, False, False, False, False, False, False,
                        True, True]
+
+
+# ------------------------------------------------------------------------- the whole-bag sync
+def _per_message_and_whole_bag(bag_path, estimator='hybrid', input_case='auto', parameters=None):
+    """(result message by message, result of the whole-bag sync, why the whole-bag sync was
+    refused or None)."""
+    bag = pipeline.read_input(bag_path)
+    config = pipeline.node_config(estimator, input_case, parameters=parameters)
+    results = [pipeline.replay_bagdata(bag, pipeline.build_estimator(
+        config, None, pipeline.bag_sensors(bag)), config, whole_bag=whole) for whole in (False, True)]
+    refusal = []
+    real = pipeline.run_whole_bag
+
+    def spy(pipe, *args):
+        done = real(pipe, *args)
+        refusal.append(None if done else pipe.whole_bag_refusal)
+        return done
+    try:
+        pipeline.run_whole_bag = spy
+        results[1] = pipeline.replay_bagdata(bag, pipeline.build_estimator(
+            config, None, pipeline.bag_sensors(bag)), config)
+    finally:
+        pipeline.run_whole_bag = real
+    return results[0], results[1], refusal[0]
+
+
+def assert_same_results(a, b):
+    assert _same(vars(a.series), vars(b.series))
+    assert np.array_equal(a.imu_index, b.imu_index)
+    assert a.counters == b.counters and a.report == b.report
+    assert _same([(d.index, d.statuses) for d in a.diagnostics],
+                 [(d.index, d.statuses) for d in b.diagnostics])
+
+
+def _shifted(msgs, topic, log_ns=0, stamp_ns=0, every=1):
+    return [dataclasses.replace(m, log_ns=m.log_ns + log_ns, stamp_ns=m.stamp_ns + stamp_ns)
+            if m.topic == topic and m.k % every == 0 else m for m in msgs]
+
+
+@pytest.mark.parametrize('name, estimator, input_case', [
+    ('clean', 'hybrid', 'auto'), ('clean', 'ukf', 'imu_grf'), ('outage_auto_switch', 'hybrid', 'auto'),
+    ('outage_auto_switch', 'hybrid', 'I'), ('grf_stamped_ahead', 'hybrid', 'IV'),
+    ('emg_at_100_hz', 'hybrid', 'auto'), ('emg_at_100_hz_logged_2_ms_late', 'hybrid', 'auto')])
+def test_the_whole_bag_sync_gives_what_the_node_does_message_by_message(
+        name, estimator, input_case, walk, bags, tmp_path):
+    """Where its conditions hold the whole-bag sync is taken and gives the same estimates,
+    counters, reports and diagnostics as the assembler fed message by message: a clean walk, a
+    force sensor out for 6.5 s (input case auto switching), force stamps 80 ms ahead of the IMU
+    (values queued until their stamp is due), EMG at every other sample (and logged 2 ms after
+    its IMU sample: fused with the next one, as the node does)."""
+    msgs = trial_messages(walk)
+    extra = {'grf_stamped_ahead': _shifted(msgs, pipeline.c.GRF, stamp_ns=80_000_000),
+             'emg_at_100_hz': [m for m in msgs if m.topic != pipeline.c.EMG or m.k % 2 == 0]}
+    extra['emg_at_100_hz_logged_2_ms_late'] = _shifted(extra['emg_at_100_hz'], pipeline.c.EMG,
+                                                       log_ns=2_000_000)
+    path = write_bag(tmp_path / name, extra[name]) if name in extra else bags[name]
+    slow, fast, refusal = _per_message_and_whole_bag(path, estimator, input_case)
+    assert refusal is None
+    assert_same_results(slow, fast)
+    assert len(fast.series) > 1500
+
+
+@pytest.mark.parametrize('name, refused', [
+    ('every_message_fault', 'frames to check'), ('restarted_clock', 'IMU stamps not increasing'),
+    ('grf_logged_late', 'grf: a message the waiting rule could take ahead'),
+    ('knee_stamped_30_ms_behind', 'knee: a message the waiting rule could take ahead'),
+    ('knee_logged_just_after', 'logged within max_wait_s'),
+    ('emg_logged_after_its_imu', 'emg: waited for'),
+    ('grf_stamped_far_ahead', 'more queued than the assembler keeps'),
+    ('recorder_paused', 'clock offsets spread'), ('held', 'sensors held'),
+    ('grf_nan_once', 'grf: frames to check or values rejected')])
+def test_a_bag_the_whole_bag_sync_cannot_take_goes_message_by_message(name, refused, walk, bags,
+                                                                       tmp_path):
+    """Each condition of the whole-bag sync refuses a bag that breaks it, which is then synced
+    message by message (the same result as without the whole-bag sync)."""
+    msgs = trial_messages(walk)
+    made = {'grf_logged_late': _shifted(msgs, pipeline.c.GRF, log_ns=7_000_000),
+            'knee_logged_just_after': _shifted(msgs, pipeline.c.KNEE, log_ns=500_000, every=50),
+            'emg_logged_after_its_imu': _shifted(msgs, pipeline.c.EMG, log_ns=400_000),
+            'knee_stamped_30_ms_behind': _shifted(msgs, pipeline.c.KNEE, stamp_ns=-30_000_000),
+            'grf_nan_once': modify(msgs, pipeline.c.GRF, [500], lambda m: changed(m, force_z=NAN)),
+            'grf_stamped_far_ahead': _shifted(msgs, pipeline.c.GRF, stamp_ns=200_000_000),
+            'recorder_paused': [dataclasses.replace(m, log_ns=m.log_ns + 300_000_000)
+                                if m.k >= 900 else m for m in msgs]}
+    path = write_bag(tmp_path / name, made[name]) if name in made else bags.get(name, bags['clean'])
+    parameters = {'held': {'hold_sensors': 'knee'},       # and the EMG due before max_wait_s:
+                  'emg_logged_after_its_imu': {'max_wait_s': 0.0002}}.get(name)
+    slow, fast, refusal = _per_message_and_whole_bag(path, parameters=parameters)
+    assert refusal is not None and refused in refusal, refusal
+    assert_same_results(slow, fast)

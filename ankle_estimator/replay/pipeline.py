@@ -1,8 +1,8 @@
 """The node's estimator over a recorded bag, without ROS (what ``ankle_replay`` runs).
 
 IN is read with :func:`ankle_estimator.io.bags.read_sensor_bag` (rosbag2 folder, MCAP or sqlite3,
-metadata v8/v9, or a bare ``.mcap``) *without* its ground-truth topics, so the estimator cannot
-see them. Its sensor messages go through what ``hybrid_node`` runs per message
+metadata v8/v9, or a bare ``.mcap``); the replay gets its sensor topics only, never its ground
+truth (:func:`read_replay_input` keeps that apart for the score), so the estimator cannot see it. Its sensor messages go through what ``hybrid_node`` runs per message
 (:class:`NodePipeline`): the same :class:`~ankle_estimator.core.sync.MeasurementAssembler`
 (validation, fusion by stamp, waiting for the sensors due at an IMU stamp), the same estimator
 from :func:`~ankle_estimator.nodes.node_estimator.node_estimator` (``input_case: auto``: starting
@@ -33,8 +33,11 @@ per C call (:meth:`NodePipeline._flush`, ``step_many``): the samples' Measuremen
 something needs their estimates (the next diagnostics, the end of the bag), then stepped as one
 step per sample would step them (resets at a new timeline, a non-finite estimate or an estimator
 error in the same places), so the output is the same (test/test_replay_batch.py,
-``replay_bagdata(batch=False)`` the per-sample oracle). The sync itself stays the node's, one
-message at a time.
+``replay_bagdata(batch=False)`` the per-sample oracle). With ``'stamp'`` matching, a bag on which
+the node's sync rules reduce to searches over each topic's stamps (every message accepted, none
+taken ahead by the waiting rule: :mod:`ankle_estimator.replay.whole_bag`) is synced at once with
+numpy, the same Measurements, counters and diagnostics; any other bag message by message
+(``replay_bagdata(whole_bag=False)`` always).
 
 The replay (written by ``ankle_replay`` as a rosbag2 MCAP bag, :mod:`ankle_estimator.io.estimate_bag`) has one
 estimate per IMU sample that the node would estimate, with that sample's header stamp, and
@@ -63,6 +66,7 @@ from ankle_estimator.io.bags import BagData, BagError, align_to_imu, read_sensor
 from ankle_estimator.io.estimate_bag import DiagnosticsRecord, EstimateSeries
 from ankle_estimator.nodes.node_estimator import node_estimator, pin_model_case
 from ankle_estimator.nodes.params import DEFAULTS, ConfigError, NodeConfig, load_node_config
+from ankle_estimator.replay.whole_bag import run_whole_bag
 
 PROG = 'ankle_replay'
 _IMU, _GRF, _KNEE, _EMG = 0, 1, 2, 3
@@ -536,12 +540,16 @@ class ReplayInput:
 
 
 def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
-                   match: str = 'stamp', batch: bool = True) -> ReplayResult:
+                   match: str = 'stamp', batch: bool = True,
+                   whole_bag: bool = True) -> ReplayResult:
     """Run ``estimator`` (reset first) over the sensor topics of ``bag`` (a BagData or its
     :class:`ReplayInput`) as the node would; ``match``: 'stamp' or 'log' (module doc).
     ``batch``: step an estimator that has ``step_many`` (the native ones, and ``input_case:
     auto`` running them) many samples at a time (the same estimates, see
-    :meth:`NodePipeline._flush`); False: one ``step`` per sample, as the node."""
+    :meth:`NodePipeline._flush`); False: one ``step`` per sample, as the node. ``whole_bag``
+    (with ``batch``, ``match='stamp'``): the sync rules computed over the whole bag at once
+    where they reduce to arrays (:mod:`ankle_estimator.replay.whole_bag`, the same
+    result); False: always message by message."""
     if match not in MATCH_MODES:
         raise ValueError(f'match {match!r}; allowed: {", ".join(MATCH_MODES)}')
     prepared = bag if isinstance(bag, ReplayInput) else ReplayInput(bag)
@@ -556,8 +564,14 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
         values[kind] = sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')), checked
     bar = _progress_bar(len(prepared.imu[0]), progress)
     try:
-        run = pipe.run_by_stamp if match == 'stamp' else pipe.run
-        run(prepared.events(config.sync.enabled), values, bar)
+        events = prepared.events(config.sync.enabled)
+        if match == 'stamp' and whole_bag and pipe._deferred is not None and \
+                run_whole_bag(pipe, prepared, values, events):
+            if bar is not None:
+                bar.update(bar.total - bar.n)
+        else:
+            run = pipe.run_by_stamp if match == 'stamp' else pipe.run
+            run(events, values, bar)
     finally:
         if bar is not None:
             bar.close()

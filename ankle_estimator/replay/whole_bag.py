@@ -1,0 +1,291 @@
+"""The node's sync rules over a whole bag at once, for the bags where they reduce to arrays.
+
+:class:`~ankle_estimator.replay.pipeline.NodePipeline` feeds the assembler one message at a time
+(``--match stamp``). On a bag where nothing the assembler could do depends on more than the
+order of the messages, the same Measurements, counters and reports follow from searches over
+each topic's stamps (numpy), and :func:`run_whole_bag` computes them so. It does only where it
+can show that nothing else could happen (else it returns False and the replay goes message by
+message, the oracle, as before):
+
+* every message is accepted: no frame to check (all as expected), the values pass the checks
+  (:meth:`ReplayInput.checked <ankle_estimator.replay.pipeline.ReplayInput.checked>` for the
+  whole topic; the IMU's within its limits), each topic's stamps finite, positive and strictly
+  increasing in log order, the IMU's gaps at most ``max_gap_s`` (no new timeline), no stamp
+  judged to be in the future (the offsets ``stamp - log time`` of all messages spread over less
+  than half of ``max_future_s``, so no median of them is further away);
+* the waiting rule never takes a message ahead of its log time: after each IMU message, the
+  next message of each stamped sensor is not due (stamped after the IMU sample plus its
+  tolerance, or before it minus its timeout), no
+  message before the next IMU message is logged within ``max_wait_s``, and EMG logged before the
+  next IMU message is never waited for (its rate does not make a value due then);
+* no sensor is held (``hold_sensors``), and no more than the assembler's queue holds
+  (:data:`~ankle_estimator.core.sync.QUEUE_LENGTH`) is ever queued for a sensor.
+
+Then each IMU sample gets, per sensor, the newest message logged before it whose stamp is within
+the tolerance after the sample and was not used before, if it is within the timeout (the
+assembler's queue and ``take``); EMG is stamped by its arrival as the assembler stamps it.
+The assembler's counters (received, used, dropouts, timed out, clock offsets: the median of the
+last 51 offsets) are set at each diagnostics and at the end, so the statuses are the ones its
+own ``report`` makes; the Measurements go to the estimator as the batch path steps them.
+"""
+import math
+from typing import Optional
+
+import numpy as np
+
+from ankle_estimator.contract import GRF_TORQUE_Y_SIGN
+from ankle_estimator.core.clock import WINDOW
+from ankle_estimator.core.sync import QUEUE_LENGTH
+from ankle_estimator.interface import Measurement
+
+_IMU = 0
+_SENSOR_KINDS = {'grf': 1, 'knee': 2, 'emg': 3}
+
+
+def run_whole_bag(pipe, prepared, values: dict, events) -> bool:
+    """Run ``pipe`` (a fresh NodePipeline with batch stepping) over the bag of ``prepared`` as
+    its ``run_by_stamp`` would, if the bag meets the conditions of the module doc; False (and
+    ``pipe`` untouched but for ``whole_bag_refusal``, the condition that does not hold) if not."""
+    plan = _plan(pipe, prepared, values, events)
+    if isinstance(plan, str):
+        pipe.whole_bag_refusal = plan
+        return False
+    imu_index, logs_imu, measurements, state = plan
+    for j, (i, m) in enumerate(zip(imu_index.tolist(), measurements)):
+        pipe._deferred.append((i, m, False))
+        log_ns = int(logs_imu[j])
+        if pipe._next_diag_ns is not None and log_ns >= pipe._next_diag_ns:
+            state.restore(pipe.assembler, j)
+        pipe._maybe_diagnostics(log_ns)
+    state.restore(pipe.assembler, None)
+    pipe._last_diagnostics(int(events[2][-1]))
+    return True
+
+
+class _Channel:
+    """One sensor over the bag: its accepted messages' stamps, offsets and per-IMU-sample counts."""
+
+    def __init__(self, name, positions, stamps, offsets, accepted_from: int = 0):
+        self.name, self.positions, self.stamps, self.offsets = name, positions, stamps, offsets
+        self.accepted_from = accepted_from      # EMG logged before any IMU sample is dropped
+
+
+class _State:
+    """The assembler's counters after each IMU sample (or at the end), set on request."""
+
+    def __init__(self, imu_offsets, channels: dict, fed: dict, used: dict, dropouts: dict,
+                 timed_out: dict):
+        self.imu_offsets, self.channels = imu_offsets, channels
+        self.fed, self.used, self.dropouts, self.timed_out = fed, used, dropouts, timed_out
+
+    def restore(self, assembler, j: Optional[int]) -> None:
+        """Set ``assembler``'s counters to those after IMU sample ``j`` (None: the end)."""
+        n = len(self.imu_offsets) if j is None else j + 1
+        assembler.imu_received = assembler.imu_accepted = n
+        assembler.imu_clock.offset = _median_of_last(self.imu_offsets, n)
+        for name, ch in self.channels.items():
+            channel = assembler._channels[name]
+            fed = len(ch.positions) if j is None else int(self.fed[name][j])
+            channel.received = fed
+            channel.accepted = max(fed - ch.accepted_from, 0)
+            last = len(self.imu_offsets) - 1 if j is None else j
+            channel.used = int(self.used[name][last])
+            channel.dropouts = int(self.dropouts[name][last])
+            channel.timed_out = bool(self.timed_out[name][last])
+            if ch.offsets is not None:
+                channel.clock.offset = _median_of_last(ch.offsets, fed)
+
+
+def _median_of_last(offsets: np.ndarray, count: int) -> Optional[float]:
+    """What ClockOffset.offset is after the first ``count`` offsets (the median of the last
+    WINDOW of them), None before any."""
+    if count == 0:
+        return None
+    window = sorted(offsets[max(0, count - WINDOW):count].tolist())
+    mid = len(window) // 2
+    return window[mid] if len(window) % 2 else 0.5 * (window[mid - 1] + window[mid])
+
+
+def _increasing(stamps: np.ndarray) -> bool:
+    return bool(np.isfinite(stamps).all() and (stamps > 0.0).all()
+                and (len(stamps) < 2 or (np.diff(stamps) > 0.0).all()))
+
+
+def _plan(pipe, prepared, values: dict, events):
+    """(IMU row per sample, their log times, their Measurements, the _State), or the condition
+    of the module doc that does not hold."""
+    config, sync = pipe.config, pipe.config.sync
+    if pipe._frames is not None or sync.hold or pipe._deferred is None:
+        return 'frames to check, sensors held or no batch stepping'
+    kinds, index, logs = (np.asarray(x) for x in events)
+    if not len(kinds):
+        return 'no messages'
+    is_imu = kinds == _IMU
+    imu_pos = np.flatnonzero(is_imu)
+    imu_index = index[imu_pos]
+    n = len(imu_pos)
+    t = np.asarray(pipe._stamp)[imu_index]
+    logs_imu = logs[imu_pos]
+    gyro = np.asarray(pipe._gyro, float)[imu_index]
+    acc = np.asarray(pipe._acc, float)[imu_index]
+    limits = sync.limits
+    if n == 0 or not _increasing(t) or (n > 1 and np.diff(t).max() > sync.max_gap_s) or \
+            not (np.isfinite(gyro).all() and np.isfinite(acc).all()
+                 and (np.abs(gyro) <= limits.gyro_abs).all()
+                 and (np.abs(acc) <= limits.acc_abs).all()):
+        return 'IMU stamps not increasing, a gap, or IMU values outside the limits'
+    now_imu = logs_imu.astype(float) * 1e-9
+    imu_offsets = t - now_imu
+    spread = [imu_offsets]
+    # the waiting rule: no sensor message before the next IMU message logged within max_wait_s
+    sensor_pos = np.flatnonzero(~is_imu)
+    before = np.searchsorted(imu_pos, sensor_pos) - 1
+    if ((before >= 0) & (logs[sensor_pos] - logs[imu_pos[np.maximum(before, 0)]]
+                         <= pipe.max_wait_ns)).any():
+        return 'a message logged within max_wait_s after an IMU message'
+    columns = {'stamp': t.tolist(), 'gyro_y': gyro.tolist(), 'acc_z': acc.tolist()}
+    channels, fed, used, dropouts, timed_out = {}, {}, {}, {}, {}
+    for name in sync.enabled:
+        kind = _SENSOR_KINDS[name]
+        if kind not in values:
+            continue
+        sensor, stamps, data, frames, checked = values[kind]
+        if frames is not None or checked is None or not all(checked):
+            return f'{name}: frames to check or values rejected'
+        positions = np.flatnonzero(kinds == kind)
+        rows = index[positions]
+        now = logs[positions].astype(float) * 1e-9
+        fed_before = np.searchsorted(positions, imu_pos)     # messages fed before each sample
+        allowance = sync.emg_tolerance_s if name == 'emg' else sync.tolerance_s
+        timeout = sync.timeouts[name]
+        if stamps is None:
+            arrival = _arrival_stamps(positions, now, imu_pos, t, now_imu)
+            if arrival is None:
+                return 'emg: arrival stamps'
+            accepted_from, stamp = arrival
+            offsets = None
+            if not _emg_never_waited(positions, imu_pos, fed_before, stamp, accepted_from, t,
+                                     allowance, timeout):
+                return 'emg: waited for at an IMU sample with EMG after it'
+        else:
+            stamp = np.asarray(stamps, float)[rows]
+            if not _increasing(stamp):
+                return f'{name}: stamps not increasing'
+            accepted_from, offsets = 0, stamp - now
+            spread.append(offsets)
+            nxt = np.minimum(fed_before, len(stamp) - 1)
+            due = (t - timeout < stamp[nxt]) & (stamp[nxt] <= t + allowance)
+            if ((fed_before < len(stamp)) & due).any():
+                return f'{name}: a message the waiting rule could take ahead'
+        # the assembler's take: the newest message fed, not used before, within the allowance
+        queued = np.maximum(fed_before - accepted_from, 0)      # accepted messages fed
+        accepted_stamp = stamp[accepted_from:] if stamps is None else stamp
+        popped = np.minimum(queued, np.searchsorted(accepted_stamp, t + allowance, 'right'))
+        before_take = np.concatenate(([0], popped[:-1]))
+        if (queued - before_take).max() > QUEUE_LENGTH:
+            return f'{name}: more queued than the assembler keeps'
+        fresh = popped > before_take
+        newest = accepted_stamp[np.maximum(popped - 1, 0)]
+        take = fresh & (t - newest <= timeout)
+        latest = accepted_stamp[np.maximum(queued - 1, 0)]
+        out = (queued == 0) | (t - latest > timeout)
+        dropouts[name] = np.cumsum(out & ~np.concatenate(([True], out[:-1])))
+        used[name], timed_out[name], fed[name] = np.cumsum(take), out, fed_before
+        channels[name] = _Channel(name, positions, stamp, offsets, accepted_from)
+        columns[name] = (take, (rows[accepted_from:] if stamps is None else rows)[
+            np.maximum(popped - 1, 0)], data)
+    if sync.max_future_s > 0.0:
+        every = np.concatenate(spread)
+        if every.max() - every.min() >= 0.5 * sync.max_future_s:
+            return 'clock offsets spread over half of max_future_s'
+    return imu_index, logs_imu, _measurements(n, columns), _State(
+        imu_offsets, channels, fed, used, dropouts, timed_out)
+
+
+def _arrival_stamps(positions, now, imu_pos, t, now_imu):
+    """(EMG messages dropped before the first IMU sample, the arrival stamps the assembler gives
+    the others: the latest IMU stamp plus the time since it arrived, at most one smoothed IMU
+    period, nudged past the previous stamp)."""
+    previous = np.searchsorted(imu_pos, positions) - 1
+    dropped = int((previous < 0).sum())
+    if dropped and (previous[dropped:] < 0).any():
+        return None
+    period = _imu_periods(t)
+    stamps, newest = [], None
+    for j, arrived in zip(previous[dropped:].tolist(), now[dropped:].tolist()):
+        stamp = t[j] + min(max(arrived - now_imu[j], 0.0), period[j] or 0.0)
+        stamp = float(stamp)
+        if newest is not None and stamp <= newest:
+            stamp = math.nextafter(newest, math.inf)
+        stamps.append(stamp)
+        newest = stamp
+    return dropped, np.array([math.nan] * dropped + stamps)
+
+
+def _imu_periods(t: np.ndarray) -> list:
+    """The assembler's smoothed IMU period after each sample (None after the first)."""
+    out, period, previous = [], None, None
+    for stamp in t.tolist():
+        if previous is not None:
+            interval = stamp - previous
+            period = interval if period is None else period + 0.1 * (interval - period)
+        out.append(period)
+        previous = stamp
+    return out
+
+
+def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowance, timeout) -> bool:
+    """True if EMG is never expected (``_Channel.expected``: its rate says a value is due that
+    has not come) at an IMU sample after which an EMG message comes before the next IMU message
+    (which the waiting rule would then take ahead)."""
+    after = np.concatenate((fed_before[1:], [len(positions)])) > fed_before
+    accepted = np.maximum(fed_before - dropped, 0)
+    stamps = stamp[dropped:]
+    newest = stamps[np.maximum(accepted - 1, 0)] if len(stamps) else np.full(len(t), np.nan)
+    periods = _rates(stamps.tolist(), timeout)
+    imu_period = [None] + _imu_periods(t)[:-1]      # when the sample waits: before its own
+    for j in np.flatnonzero(after).tolist():
+        k = int(accepted[j])
+        if k == 0 or periods[k - 1] is None:
+            continue
+        last, now = float(newest[j]), float(t[j])
+        if now - last > timeout or last >= now - allowance:
+            continue
+        horizon = allowance if imu_period[j] is None else min(allowance, 0.5 * imu_period[j])
+        if last + periods[k - 1] <= now + horizon:
+            return False
+    return True
+
+
+def _rates(stamps: list, timeout: float) -> list:
+    """A sensor channel's smoothed interval after each accepted stamp (``_Channel.push``)."""
+    out, period, newest = [], None, None
+    for stamp in stamps:
+        if newest is not None and stamp - newest <= timeout:
+            interval = stamp - newest
+            period = interval if period is None else period + 0.1 * (interval - period)
+        newest = stamp
+        out.append(period)
+    return out
+
+
+def _measurements(n: int, columns: dict) -> list:
+    """The Measurement of each IMU sample from the columns of :func:`_plan`."""
+    grf = knee = emg = [None] * n
+    if 'grf' in columns:
+        take, rows, data = columns['grf']
+        grf = [data[r] if ok else None for ok, r in zip(take.tolist(), rows.tolist())]
+    if 'knee' in columns:
+        take, rows, data = columns['knee']
+        knee = [data[r] if ok else None for ok, r in zip(take.tolist(), rows.tolist())]
+    if 'emg' in columns:
+        take, rows, data = columns['emg']
+        emg = [data[r] if ok else None for ok, r in zip(take.tolist(), rows.tolist())]
+    out = []
+    for stamp, gyro, acc, g, k, e in zip(columns['stamp'], columns['gyro_y'], columns['acc_z'],
+                                         grf, knee, emg):
+        m = Measurement(stamp=stamp, gyro_y=gyro, acc_z=acc, knee=k, emg=e)
+        if g is not None:
+            m.grf_z, m.grf_x, m.grf_torque_y = g[0], g[1], GRF_TORQUE_Y_SIGN * g[2]
+        out.append(m)
+    return out
