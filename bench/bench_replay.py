@@ -49,17 +49,23 @@ SCRIPT = str(Path(sys.executable).with_name('ankle_replay'))
 
 
 class _NoEstimator:
-    """Returns a constant estimate: what is left is the node pipeline's own cost."""
+    """Returns a constant estimate: what is left is the node pipeline's own cost. Batched like
+    the native estimators (step_many), so that the replay takes the same path as theirs."""
     name = 'none'
 
     def __init__(self):
         self._estimate = Estimate(0.0, 0.0, 0.0, 0.0, 0.0, np.eye(3))
+        self._row = np.concatenate(([0.0] * 5, np.eye(3).ravel()))
 
     def reset(self):
         pass
 
     def step(self, m):
         return self._estimate
+
+    def step_many(self, stamps, values, present, emg, out, start=0):
+        out[start:] = self._row
+        return len(stamps), None
 
 
 def make_bag(folder: Path, duration_s: float) -> Path:
@@ -251,10 +257,10 @@ def main(argv=None) -> int:
                               if args.compare else '') +
         ' Breakdown (in one process, seconds; per IMU sample in '
         'brackets): read = io.bags reading and decoding the sensor topics; load = building the '
-        'estimator (model files); pipeline = the node\'s per-message processing (sync '
-        'assembler, waiting rule, resets) with a do-nothing estimator, one step call per '
-        'sample; steps = the replay with the estimator minus that: its steps (the native ones '
-        'many samples per call, step_many, with the arrays they are given); write = packing '
+        'estimator (model files); pipeline = the node\'s sync rules (assembler, waiting rule, '
+        'resets; over the whole bag at once where they reduce to that) with a do-nothing '
+        'estimator batched as the native ones; steps = the replay with the estimator minus '
+        'that: its steps (the native ones many samples per call, step_many); write = packing '
         'and writing the output bag.', '',
         'Reproduce: `.venv/bin/python bench/bench_replay.py --out docs/performance.md`',
         '',

@@ -380,15 +380,32 @@ def test_step_many_equals_step_in_every_input_case(case, walk):
     assert one.health == many.health
 
 
+def patch_filter_spec(monkeypatch, prior_variance=None, max_dt=None):
+    """Native estimators built from now on with this prior variance on every state, and a
+    process model that raises RuntimeError('no model for dt ...') at a dt beyond ``max_dt``."""
+    from ankle_estimator.core import native
+    real_spec = native._filter_spec
+
+    def spec(ukf):
+        values = real_spec(ukf)
+        process = values['process']
+
+        def failing(dt):
+            if max_dt is not None and dt > max_dt:
+                raise RuntimeError(f'no model for dt {dt:.3f} s')
+            return process(dt)
+        if prior_variance is not None:
+            values['P0'] = np.diag(np.full(ukf.n, prior_variance))
+        return dict(values, process=failing)
+    monkeypatch.setattr(native, '_filter_spec', spec)
+
+
 @pytest.mark.parametrize('prior_variance', [1e301, INF])
 def test_step_many_stops_after_an_estimate_that_may_not_be_finite(prior_variance, walk, monkeypatch):
     """A prior covariance of 1e301 (finite, beyond what step_many calls surely finite) or Inf
     (the filter re-initializes to it at every step): step_many stops after every such estimate
     (the caller's estimate_is_finite decides) and goes on from there as step() does."""
-    from ankle_estimator.core import native
-    real_spec = native._filter_spec
-    monkeypatch.setattr(native, '_filter_spec', lambda ukf: dict(
-        real_spec(ukf), P0=np.diag(np.full(ukf.n, prior_variance))))
+    patch_filter_spec(monkeypatch, prior_variance=prior_variance)
     ms = walk[:300]
     one, many = NativeUKFEstimator(), NativeUKFEstimator()
     with np.errstate(all='ignore'):
@@ -406,19 +423,7 @@ def test_step_many_stops_at_a_step_that_raises(walk, monkeypatch):
     stamp steps, and after them until one is short again): step_many returns that exception at
     its row, the rows before written, and goes on from the next row as step() does after
     raising."""
-    from ankle_estimator.core import native
-
-    def failing_at_gaps(ukf):
-        spec = real_spec(ukf)
-        process = spec['process']
-
-        def fails(dt):
-            if dt > 0.05:
-                raise RuntimeError(f'dt {dt}')
-            return process(dt)
-        return dict(spec, process=fails)
-    real_spec = native._filter_spec
-    monkeypatch.setattr(native, '_filter_spec', failing_at_gaps)
+    patch_filter_spec(monkeypatch, max_dt=0.05)
     ms = [replace(m, stamp=m.stamp + (0.1 if k >= 300 else 0.0) + (0.2 if k >= 900 else 0.0))
           for k, m in enumerate(walk)]
     one, many = NativeUKFEstimator(), NativeUKFEstimator()

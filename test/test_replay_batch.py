@@ -22,6 +22,7 @@ from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
 from test_faults import (MESSAGE_FAULTS, NAN, _at, changed, modify, shift_stamps, trial_messages,
                          write_bag)
+from test_native import patch_filter_spec
 from test_replay import read_output
 
 
@@ -114,18 +115,7 @@ def test_estimates_that_may_not_be_finite_and_estimator_errors(bags, tmp_path, m
     """A UKF whose prior covariance is 1e301 and whose process model raises at every dt
     beyond 10 ms (the stamp steps of a restarted clock): each estimate stops step_many early
     (the replay checks it), each error is counted and resets the estimator, as per sample."""
-    real_spec = native._filter_spec
-
-    def spec(ukf):
-        values = real_spec(ukf)
-        process = values['process']
-
-        def failing(dt):
-            if dt > 0.01:
-                raise RuntimeError(f'no model for dt {dt:.3f} s')
-            return process(dt)
-        return dict(values, P0=np.diag(np.full(ukf.n, 1e301)), process=failing)
-    monkeypatch.setattr(native, '_filter_spec', spec)
+    patch_filter_spec(monkeypatch, prior_variance=1e301, max_dt=0.01)
     fast, slow = _replay_both(bags['every_message_fault'], tmp_path, monkeypatch, estimator='ukf',
                               input_case='imu_only')
     assert_same_replays(fast, slow)

@@ -90,7 +90,7 @@ def replay(in_path, out_path, estimator: Optional[str] = None, input_case: Optio
 
 
 DESCRIPTION = (
-    'Run the estimator of hybrid_node over a recorded bag (its ground truth is never read) and '
+    'Run the estimator of hybrid_node over a recorded bag (its ground truth never reaches it) and '
     'write the estimates as a rosbag2 MCAP bag.',
     "Each IMU sample is fused, as hybrid_node fuses it, with the other sensors' values by their "
     'header stamps (--match stamp, the default): a message the recorder logged late is still '
