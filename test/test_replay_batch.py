@@ -256,24 +256,28 @@ def _shifted(msgs, topic, log_ns=0, stamp_ns=0, every=1):
 @pytest.mark.parametrize('name, estimator, input_case', [
     ('clean', 'hybrid', 'auto'), ('clean', 'ukf', 'imu_grf'), ('outage_auto_switch', 'hybrid', 'auto'),
     ('outage_auto_switch', 'hybrid', 'I'), ('grf_stamped_ahead', 'hybrid', 'IV'),
-    ('emg_at_100_hz', 'hybrid', 'auto'), ('emg_at_100_hz_logged_2_ms_late', 'hybrid', 'auto')])
+    ('emg_at_100_hz', 'hybrid', 'auto'), ('emg_at_100_hz_logged_2_ms_late', 'hybrid', 'auto'),
+    ('imu_only', 'hybrid', 'auto'), ('one_sample', 'hybrid', 'auto')])
 def test_the_whole_bag_sync_gives_what_the_node_does_message_by_message(
         name, estimator, input_case, walk, bags, tmp_path):
     """Where its conditions hold the whole-bag sync is taken and gives the same estimates,
     counters, reports and diagnostics as the assembler fed message by message: a clean walk, a
     force sensor out for 6.5 s (input case auto switching), force stamps 80 ms ahead of the IMU
     (values queued until their stamp is due), EMG at every other sample (and logged 2 ms after
-    its IMU sample: fused with the next one, as the node does)."""
+    its IMU sample: fused with the next one, as the node does), the IMU alone, one sample (its
+    EMG, logged before any IMU sample, dropped)."""
     msgs = trial_messages(walk)
     extra = {'grf_stamped_ahead': _shifted(msgs, pipeline.c.GRF, stamp_ns=80_000_000),
-             'emg_at_100_hz': [m for m in msgs if m.topic != pipeline.c.EMG or m.k % 2 == 0]}
+             'emg_at_100_hz': [m for m in msgs if m.topic != pipeline.c.EMG or m.k % 2 == 0],
+             'imu_only': [m for m in msgs if m.topic == pipeline.c.IMU],
+             'one_sample': [m for m in msgs if m.k == 0]}
     extra['emg_at_100_hz_logged_2_ms_late'] = _shifted(extra['emg_at_100_hz'], pipeline.c.EMG,
                                                        log_ns=2_000_000)
     path = write_bag(tmp_path / name, extra[name]) if name in extra else bags[name]
     slow, fast, refusal = _per_message_and_whole_bag(path, estimator, input_case)
     assert refusal is None
     assert_same_results(slow, fast)
-    assert len(fast.series) > 1500
+    assert len(fast.series) == {'one_sample': 1, 'outage_auto_switch': 2800}.get(name, walk.n)
 
 
 @pytest.mark.parametrize('name, refused', [

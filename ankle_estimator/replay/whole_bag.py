@@ -180,6 +180,8 @@ def _plan(pipe, prepared, values: dict, events):
         # the assembler's take: the newest message fed, not used before, within the allowance
         queued = np.maximum(fed_before - accepted_from, 0)      # accepted messages fed
         accepted_stamp = stamp[accepted_from:] if stamps is None else stamp
+        if not len(accepted_stamp):     # EMG only before the first IMU sample: none accepted
+            accepted_stamp = np.array([math.nan])
         popped = np.minimum(queued, np.searchsorted(accepted_stamp, t + allowance, 'right'))
         before_take = np.concatenate(([0], popped[:-1]))
         if (queued - before_take).max() > QUEUE_LENGTH:
@@ -192,8 +194,9 @@ def _plan(pipe, prepared, values: dict, events):
         dropouts[name] = np.cumsum(out & ~np.concatenate(([True], out[:-1])))
         used[name], timed_out[name], fed[name] = np.cumsum(take), out, fed_before
         channels[name] = _Channel(name, positions, stamp, offsets, accepted_from)
-        columns[name] = (take, (rows[accepted_from:] if stamps is None else rows)[
-            np.maximum(popped - 1, 0)], data)
+        accepted_rows = rows[accepted_from:] if stamps is None else rows
+        columns[name] = (take, accepted_rows[np.maximum(popped - 1, 0)] if len(accepted_rows)
+                         else np.zeros(n, np.int64), data)
     if sync.max_future_s > 0.0:
         every = np.concatenate(spread)
         if every.max() - every.min() >= 0.5 * sync.max_future_s:
