@@ -302,6 +302,17 @@ class MeasurementAssembler:
         return m
 
     # ------------------------------------------------------------------ diagnostics
+    def set_counters(self, imu: tuple, sensors: dict) -> None:
+        """Set what :meth:`report` reports, as computed elsewhere for the same messages (the
+        replay's whole-bag sync): ``imu`` = (received, accepted, clock offset [s] or None);
+        ``sensors`` = {name: (received, accepted, used, dropouts, timed out, clock offset or
+        None)} of enabled sensors; nothing is rejected."""
+        self.imu_received, self.imu_accepted, self.imu_clock.offset = imu
+        for name, (received, accepted, used, dropouts, timed_out, offset) in sensors.items():
+            channel = self._channels[name]
+            channel.received, channel.accepted, channel.used = received, accepted, used
+            channel.dropouts, channel.timed_out, channel.clock.offset = dropouts, timed_out, offset
+
     def timed_out(self, sensor: str) -> bool:
         """True if ``sensor`` is enabled and timed out (or never arrived) at the last IMU sample."""
         channel = self._channels.get(sensor)

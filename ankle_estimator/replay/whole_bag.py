@@ -81,19 +81,14 @@ class _State:
     def restore(self, assembler, j: Optional[int]) -> None:
         """Set ``assembler``'s counters to those after IMU sample ``j`` (None: the end)."""
         n = len(self.imu_offsets) if j is None else j + 1
-        assembler.imu_received = assembler.imu_accepted = n
-        assembler.imu_clock.offset = _median_of_last(self.imu_offsets, n)
+        last = n - 1
+        sensors = {}
         for name, ch in self.channels.items():
-            channel = assembler._channels[name]
             fed = len(ch.positions) if j is None else int(self.fed[name][j])
-            channel.received = fed
-            channel.accepted = max(fed - ch.accepted_from, 0)
-            last = len(self.imu_offsets) - 1 if j is None else j
-            channel.used = int(self.used[name][last])
-            channel.dropouts = int(self.dropouts[name][last])
-            channel.timed_out = bool(self.timed_out[name][last])
-            if ch.offsets is not None:
-                channel.clock.offset = _median_of_last(ch.offsets, fed)
+            sensors[name] = (fed, max(fed - ch.accepted_from, 0), int(self.used[name][last]),
+                             int(self.dropouts[name][last]), bool(self.timed_out[name][last]),
+                             None if ch.offsets is None else _median_of_last(ch.offsets, fed))
+        assembler.set_counters((n, n, _median_of_last(self.imu_offsets, n)), sensors)
 
 
 def _median_of_last(offsets: np.ndarray, count: int) -> Optional[float]:
