@@ -65,12 +65,16 @@ SECTION = '## hybrid_node at 1000 Hz'
 VARIANTS = {
     'hybrid': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=hybrid'],
     'ukf': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=ukf'],
+    'estimates_only': [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=hybrid',
+                       '-p', 'publish_uncertainty:=false'],
     'naive': [sys.executable, str(ROOT / 'bench' / 'naive_node.py')],
     'floor': [sys.executable, str(ROOT / 'bench' / 'floor_node.py')],
 }
+HYBRID_NODE_VARIANTS = ('hybrid', 'ukf', 'estimates_only')
 DESCRIPTION = {
     'hybrid': 'hybrid_node, hybrid LSTM-UKF (EventsExecutor)',
     'ukf': 'hybrid_node, `estimator:=ukf` (EventsExecutor)',
+    'estimates_only': 'hybrid_node, hybrid, `publish_uncertainty:=false` (two outputs per sample)',
     'naive': 'naive node: SingleThreadedExecutor, filterpy UKF + torch LSTM step',
     'floor': 'floor: the four inputs received, nothing done (bench/floor_node.py)',
 }
@@ -120,7 +124,7 @@ def cpu_seconds(pid: int) -> float:
 class Checker:
     """Subscribes raw to /imu, /ankle/estimate, the ground truth and /diagnostics."""
 
-    def __init__(self, context, with_truth: bool, unused_topics=()):
+    def __init__(self, context, with_truth: bool, unused_topics=(), record_outputs=False):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -134,6 +138,12 @@ class Checker:
         self.node.create_subscription(JointState, '/ankle/estimate', self._on_estimate, reliable,
                                       raw=True)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
+        if record_outputs:          # the node's other outputs, taken as a recorder takes them
+            from std_msgs.msg import Float64MultiArray
+            for topic, kind in (('/grf/estimate', WrenchStamped), ('/ankle/estimate/std', JointState),
+                                ('/grf/estimate/std', WrenchStamped),
+                                ('/ankle/estimate/covariance', Float64MultiArray)):
+                self.node.create_subscription(kind, topic, lambda data: None, reliable, raw=True)
         # sim_node starts when every topic it publishes has a subscriber (wait_for_subscribers):
         # the sensors the input case does not use, and the second truth topic, get one here
         for topic, kind in unused_topics:
@@ -190,16 +200,16 @@ def run_variant(name: str, args, domain: int, node_source=None, sim_source=None)
     from ankle_estimator.nodes.hybrid_node import MSG_TYPES, TOPICS
     from ankle_estimator.contract import CASE_SENSORS
     from ankle_estimator.core.sync import SENSORS
-    used = CASE_SENSORS[args.input_case] if name in ('hybrid', 'ukf') else SENSORS
+    used = CASE_SENSORS[args.input_case] if name in HYBRID_NODE_VARIANTS else SENSORS
     unused = [('/' + TOPICS[s], MSG_TYPES[s]) for s in SENSORS if s not in used]
-    checker = Checker(context, args.with_truth, unused)
+    checker = Checker(context, args.with_truth, unused, args.record_outputs)
     executor = make_executor(checker.node, context=context)
     started = time.monotonic()
     logs = tempfile.TemporaryDirectory(prefix='bench_node_')
     node_log = open(Path(logs.name) / 'node.log', 'w+')
     sim_log = open(Path(logs.name) / 'sim.log', 'w+')
     command = VARIANTS[name] + (['-p', f'input_case:={args.input_case}']
-                                if name in ('hybrid', 'ukf') else [])
+                                if name in HYBRID_NODE_VARIANTS else [])
     rt = ['chrt', '--fifo', str(args.realtime_priority)] if args.realtime_priority else []
     command = rt + command
     node = subprocess.Popen(command, env=env, stdout=node_log, stderr=subprocess.STDOUT,
@@ -320,11 +330,15 @@ def table(results, args, load) -> str:
     lines = [
         SECTION, '',
         f'`bench/bench_node.py --duration {args.duration:g} --rate {args.rate:g} --input-case '
-        f'{args.input_case}{baseline}` on this 2-core '
+        f'{args.input_case} --variants {args.variants}'
+        f'{" --record-outputs" if args.record_outputs else ""}{baseline}` on this 2-core '
         f'machine (load average before the run {load[0]:.2f}; other work shares the cores). '
         'Each column runs beside sim_node (separate processes; the four sensor topics of the '
         f'contract{" and the ground truth" if args.with_truth else ""} at the rate), one after '
-        'the other, measured by a checker process; beside each, bench/sleep_reference.py measures '
+        'the other, measured by a checker process'
+        + (' that also subscribes to every output of the node, as a recorder would'
+           if args.record_outputs else '') + '; '
+        'beside each, bench/sleep_reference.py measures '
         'the machine itself (no ROS) in the same seconds.'
         + (' "baseline" = run from another checkout (the code before this change), in the '
            'same run.' if args.baseline else '')
@@ -409,6 +423,9 @@ def main() -> int:
     parser.add_argument('--input-case', default='IV', help='input case of the hybrid_node runs')
     parser.add_argument('--with-truth', action='store_true',
                         help='also publish and check the ground truth (angle RMSE)')
+    parser.add_argument('--record-outputs', action='store_true',
+                        help='the checker also subscribes to grf/estimate and the uncertainty '
+                             'topics (a recorder of every output)')
     parser.add_argument('--out', type=Path, default=ROOT / 'docs' / 'performance.md')
     parser.add_argument('--baseline', type=Path, metavar='DIR',
                         help='also run every variant from the sources in DIR (side by side)')

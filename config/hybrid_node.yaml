@@ -24,6 +24,7 @@ hybrid_node:
     max_gap_s: 1.0             # IMU gap beyond this resets the estimator [s]
     imu_frame_id: imu          # required frame_id ('' = any)
     grf_frame_id: ankle
+    publish_uncertainty: true  # the std and covariance topics (false: the estimates only)
     publish_markers: true
     marker_rate_hz: 30.0
     marker_frame_id: ankle

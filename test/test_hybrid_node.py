@@ -316,6 +316,22 @@ def test_input_case_subscribes_only_its_sensors(rig):
     assert rig.status('grf')['message'] == 'disabled'
 
 
+@pytest.mark.parametrize('rig', [{'publish_uncertainty': False}], indirect=True)
+def test_without_uncertainty_only_the_estimates_are_published(rig):
+    """publish_uncertainty false: the std and covariance topics are not even advertised; every
+    sample still gets its estimate and F_z, stamped as before."""
+    for topic in ('ankle/estimate/std', 'grf/estimate/std', 'ankle/estimate/covariance'):
+        assert rig.io.count_publishers(topic) == 0, topic
+    assert rig.io.count_publishers('grf/estimate') == 1
+    for k in range(10):
+        assert rig.sample(k), k
+    assert rig.spin_until(lambda: len(rig.wrenches) == 10, 1.0)
+    assert [_seconds(w.header) for w in rig.wrenches] == [_seconds(e.header) for e in rig.estimates]
+    assert [(e.header.stamp.sec, e.header.stamp.nanosec) for e in rig.estimates] == \
+        [rig.stamp(k) for k in range(10)]
+    assert rig.joint_stds == rig.wrench_stds == rig.covariances == []
+
+
 # ------------------------------------------------------------------------------ subprocesses
 def _env(domain: int) -> dict:
     return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')

@@ -96,11 +96,12 @@ class HybridNode(Node):
         self._sim_time = self.get_parameter('use_sim_time').value
         self._pub_joint = self.create_publisher(JointState, 'ankle/estimate', OUTPUT_QOS)
         self._pub_wrench = self.create_publisher(WrenchStamped, 'grf/estimate', OUTPUT_QOS)
-        self._pub_cov = self.create_publisher(Float64MultiArray, 'ankle/estimate/covariance',
-                                              OUTPUT_QOS)
-        self._pub_joint_std = self.create_publisher(JointState, 'ankle/estimate/std', OUTPUT_QOS)
-        self._pub_wrench_std = self.create_publisher(WrenchStamped, 'grf/estimate/std',
-                                                     OUTPUT_QOS)
+        self._pub_uncertainty = None      # (covariance, ankle std, grf std) publishers
+        if cfg.publish_uncertainty:
+            self._pub_uncertainty = (
+                self.create_publisher(Float64MultiArray, 'ankle/estimate/covariance', OUTPUT_QOS),
+                self.create_publisher(JointState, 'ankle/estimate/std', OUTPUT_QOS),
+                self.create_publisher(WrenchStamped, 'grf/estimate/std', OUTPUT_QOS))
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # --- state and statistics
         self._pending = None              # IMU sample (read_imu) waiting for the sensors due
@@ -282,12 +283,15 @@ class HybridNode(Node):
             self._reset_estimator()
             return
         covariance, joint, wrench, joint_std, wrench_std = estimate_messages(est, sec, nanosec)
-        self._pub_cov.publish(covariance)
+        uncertainty = self._pub_uncertainty
+        if uncertainty is not None:
+            uncertainty[0].publish(covariance)      # right before its estimate (the contract)
         self._pub_joint.publish(joint)
         self._pub_wrench.publish(wrench)
         self._latest = (est, self._last_knee, sec, nanosec)   # one object: read by the markers
-        self._pub_joint_std.publish(joint_std)
-        self._pub_wrench_std.publish(wrench_std)
+        if uncertainty is not None:
+            uncertainty[1].publish(joint_std)
+            uncertainty[2].publish(wrench_std)
         self._published += 1
         t3 = time.perf_counter_ns()
         self._step_stats.record_ns(t2 - t1)

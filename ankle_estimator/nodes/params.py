@@ -78,6 +78,9 @@ PARAMETERS = (
           maximum=86400.0),
     Param('imu_frame_id', 'imu', "required frame_id of /imu; '' = any"),
     Param('grf_frame_id', 'ankle', "required frame_id of /grf; '' = any"),
+    Param('publish_uncertainty', True, 'publish ankle/estimate/std, grf/estimate/std and '
+          'ankle/estimate/covariance beside the estimates (false: the two estimate topics only, '
+          'about a third less CPU per sample at 1 kHz; docs/performance.md)'),
     Param('publish_markers', True, 'publish the sagittal leg MarkerArray'),
     Param('marker_rate_hz', 30.0, 'MarkerArray rate [Hz]', minimum=0.1, maximum=1000.0),
     Param('marker_frame_id', 'ankle', 'frame of the markers (the shank/ankle frame)'),
@@ -114,6 +117,7 @@ class NodeConfig:
     imu_timeout_s: float
     sync: SyncConfig
     max_wait_s: float
+    publish_uncertainty: bool
     publish_markers: bool
     marker_rate_hz: float
     marker_frame_id: str
@@ -189,7 +193,7 @@ def load_node_config(values: Dict[str, Any]) -> NodeConfig:
         estimator=v['estimator'], backend=v['backend'], input_case=v['input_case'], model_path=v['model_path'],
         calibration=v['calibration'], body_mass_kg=v['body_mass_kg'],
         imu_timeout_s=v['imu_timeout_s'], sync=sync, max_wait_s=v['max_wait_s'],
-        publish_markers=v['publish_markers'], marker_rate_hz=v['marker_rate_hz'],
+        publish_uncertainty=v['publish_uncertainty'], publish_markers=v['publish_markers'], marker_rate_hz=v['marker_rate_hz'],
         marker_frame_id=v['marker_frame_id'], body_height_m=v['body_height_m'],
         diagnostics_period_s=v['diagnostics_period_s'], executor=v['executor'],
         estimator_params=estimator_params,
