@@ -18,9 +18,15 @@ SIGINT: a suite started as a background job of a non-interactive shell (``make t
 ``nohup``) inherits SIGINT ignored, and so would every tool the tests start, so the tests of
 Ctrl-C would see it ignored: the suite restores Python's handler, which its children then
 receive as the default disposition.
+
+lark (which rosidl imports with the first message type) imports the deprecated ``sre_parse``:
+pytest.ini ignores that warning, but a ``-W error`` given on the command line comes after the
+ini's filters and would turn it into a collection error, so lark is imported here first with
+the warning ignored (a module warns once, when it is first imported).
 """
 import os
 import signal
+import warnings
 
 import pytest
 from hypothesis import settings
@@ -31,6 +37,10 @@ SUITE_COHORT_SEED = 5000
 #: 50-59, 72-79, 80-89, which other test files use)
 FIXTURE_DOMAIN_IDS = tuple(i for i in range(0, 20) if i != 3) + (93, 94, 96, 97, 98, 99)
 _domain_ids = iter(FIXTURE_DOMAIN_IDS)
+
+with warnings.catch_warnings():
+    warnings.simplefilter('ignore', DeprecationWarning)
+    import lark  # noqa: F401
 
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
