@@ -17,7 +17,10 @@ ground truth, separate processes), and check from this process:
 * CPU use of sim_node, the estimator node and this checker (percent of one core, from
   /proc/PID/stat over the run), and the estimator node's per IMU sample [us] (its CPU time
   over the IMU samples this checker received in the same interval); variant ``floor``
-  (bench/floor_node.py) only receives the inputs: the executor's own cost;
+  (bench/floor_node.py) only receives the inputs: the executor's own cost; ``floor_publish``
+  also publishes the five outputs per IMU sample: the floor of the topic contract in rclpy;
+  ``estimates_only``: hybrid_node with ``publish_uncertainty:=false``; ``--record-outputs``:
+  this checker subscribes to every output (as a recorder would), not only /ankle/estimate;
 * sim_node's punctuality: the share of IMU samples received here within 1 ms of their stamp
   (= their deadline) and, where sim_node reports it, within 1 ms after their deadline as
   sim_node published them;
@@ -69,6 +72,7 @@ VARIANTS = {
                        '-p', 'publish_uncertainty:=false'],
     'naive': [sys.executable, str(ROOT / 'bench' / 'naive_node.py')],
     'floor': [sys.executable, str(ROOT / 'bench' / 'floor_node.py')],
+    'floor_publish': [sys.executable, str(ROOT / 'bench' / 'floor_node.py'), '--publish'],
 }
 HYBRID_NODE_VARIANTS = ('hybrid', 'ukf', 'estimates_only')
 DESCRIPTION = {
@@ -77,6 +81,8 @@ DESCRIPTION = {
     'estimates_only': 'hybrid_node, hybrid, `publish_uncertainty:=false` (two outputs per sample)',
     'naive': 'naive node: SingleThreadedExecutor, filterpy UKF + torch LSTM step',
     'floor': 'floor: the four inputs received, nothing done (bench/floor_node.py)',
+    'floor_publish': 'floor with outputs: the four inputs received, the five outputs of a fixed '
+                     'estimate published per IMU sample (bench/floor_node.py --publish)',
 }
 
 
