@@ -80,7 +80,7 @@ PARAMETERS = (
     Param('grf_frame_id', 'ankle', "required frame_id of /grf; '' = any"),
     Param('publish_uncertainty', True, 'publish ankle/estimate/std, grf/estimate/std and '
           'ankle/estimate/covariance beside the estimates (false: the two estimate topics only, '
-          'about a third less CPU per sample at 1 kHz; docs/performance.md)'),
+          'less DDS work per sample where they are recorded; docs/performance.md)'),
     Param('publish_markers', True, 'publish the sagittal leg MarkerArray'),
     Param('marker_rate_hz', 30.0, 'MarkerArray rate [Hz]', minimum=0.1, maximum=1000.0),
     Param('marker_frame_id', 'ankle', 'frame of the markers (the shank/ankle frame)'),
