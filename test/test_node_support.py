@@ -245,3 +245,13 @@ def test_factory_errors_are_one_line_value_errors(kwargs, message):
         make_estimator(**kwargs)
     assert message in str(err.value) and '\n' not in str(err.value)
     assert set(ESTIMATORS) == {'hybrid', 'ukf', 'ekf', 'kf', 'lstm'}
+
+
+def test_a_hanging_ros_shutdown_still_ends_the_node_with_its_exit_code():
+    """hybrid_node's last step, rclpy.try_shutdown(), is waited for a bounded time: a DDS
+    teardown that never returns leaves the process with its exit code, not hanging."""
+    import subprocess
+    import sys
+    code = ('import time, rclpy; rclpy.try_shutdown = lambda: time.sleep(60); '
+            'from ankle_estimator.nodes.hybrid_node import _shut_down; _shut_down(3, timeout_s=0.2)')
+    assert subprocess.run([sys.executable, '-c', code], timeout=30).returncode == 3

@@ -18,6 +18,7 @@ exception out: an unexpected one is logged once per kind, counted, the estimator
 sample skipped; a non-finite estimate is never published (the estimator is reset instead).
 """
 import functools
+import os
 import sys
 import threading
 import time
@@ -81,6 +82,14 @@ class HybridNode(Node):
     def __init__(self, estimator=None, node_name: str = NODE_NAME, **node_kwargs):
         super().__init__(node_name, automatically_declare_parameters_from_overrides=True,
                          **node_kwargs)
+        try:
+            self._set_up(estimator)
+        except BaseException:
+            self.destroy_node()     # a bad setting leaves no half-built node to tear down
+            raise
+
+    def _set_up(self, estimator) -> None:
+        """Parameters, estimator, publishers, subscriptions, timers and threads."""
         for name, default in DEFAULTS.items():
             if not self.has_parameter(name):
                 self.declare_parameter(name, default, ParameterDescriptor(
@@ -512,23 +521,43 @@ def main(argv=None) -> int:
     stop = init_ros(NODE_NAME, args)
     if stop is None:
         return 2
+    code = 1                        # an unexpected exception
     try:
-        try:
-            node = HybridNode()
-        except (ValueError, OSError) as exc:     # ConfigError, ModelError, unreadable files
+        code = _run(stop, params_files)
+        return code
+    finally:
+        _shut_down(code, timeout_s=10.0)
+
+
+def _run(stop, params_files) -> int:
+    """Build the node and spin it until ``stop``; the exit code."""
+    try:
+        node = HybridNode()
+    except (ValueError, OSError) as exc:     # ConfigError, ModelError, unreadable files
+        print(f'{NODE_NAME}: {one_line(exc)}', file=sys.stderr)
+        return 2
+    except Exception as exc:   # noqa: BLE001
+        if type(exc).__module__.startswith('rclpy'):   # rclpy's own parameter errors
             print(f'{NODE_NAME}: {one_line(exc)}', file=sys.stderr)
             return 2
-        except Exception as exc:   # noqa: BLE001
-            if type(exc).__module__.startswith('rclpy'):   # rclpy's own parameter errors
-                print(f'{NODE_NAME}: {one_line(exc)}', file=sys.stderr)
-                return 2
-            raise
-        node.warn_unmatched_params_files(params_files)
-        return spin_until_stopped(make_executor(node, kind=node.config.executor), node, stop,
-                                  farewell=lambda: node.get_logger().info(
-                                      f'stopping: {node.summary()}'))
-    finally:
-        rclpy.try_shutdown()
+        raise
+    node.warn_unmatched_params_files(params_files)
+    return spin_until_stopped(make_executor(node, kind=node.config.executor), node, stop,
+                              farewell=lambda: node.get_logger().info(
+                                  f'stopping: {node.summary()}'))
+
+
+def _shut_down(code: int, timeout_s: float) -> None:
+    """rclpy.try_shutdown(), waited for at most ``timeout_s``: should the DDS teardown hang (seen
+    once in a fresh-clone suite run: 8 nodes refusing a setting at once, one never exited after
+    its error line), the process leaves with ``code`` (os._exit) instead of never."""
+    worker = threading.Thread(target=rclpy.try_shutdown, name='shutdown', daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    if worker.is_alive():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == '__main__':
