@@ -224,3 +224,18 @@ def test_faults():
     assert nan_samples.mean() == pytest.approx(0.02, abs=0.006)
     assert np.isfinite(tr.theta).all() and np.isfinite(tr.grf_z_true).all()
     assert np.std(tr.stamp - tr.t) == pytest.approx(0.002, rel=0.1)
+
+
+def test_the_documented_speed_limits_are_the_simulators():
+    """The speed ranges written in the help texts and the YAML (which cannot import the
+    simulator) are SPEED_LIMITS_KMH's."""
+    from pathlib import Path
+
+    from ankle_sim.simulate import SPEED_LIMITS_KMH
+    (w0, w1), (r0, r1) = SPEED_LIMITS_KMH['walk'], SPEED_LIMITS_KMH['run']
+    text = f'walk {w0:g}-{w1:g}, run {r0:g}-{r1:g}'
+    root = Path(__file__).resolve().parents[1]
+    for path in ('ankle_sim/sim_node.py', 'ankle_sim/sim_bag.py', 'ankle_sim/simulate.py',
+                 'config/sim_node.yaml'):
+        assert text in (root / path).read_text(), path
+    assert f'({r0 / 3.6:g}-{r1 / 3.6:g} m/s)' in (root / 'ankle_sim/sim_bag.py').read_text()
