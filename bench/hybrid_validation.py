@@ -1,4 +1,4 @@
-"""How two of the hybrid's defaults were chosen, on *validation* subjects (``make_cohort(seed=2000)``:
+"""How three of the hybrid's defaults were chosen, on *validation* subjects (``make_cohort(seed=2000)``:
 neither the training cohort nor the test set of docs/results.md, ``seed=1000``).
 
 1. ``prior``: the uncalibrated hybrid with and without the UKF's weak pull of the angle toward
@@ -10,7 +10,14 @@ neither the training cohort nor the test set of docs/results.md, ``seed=1000``).
    3 km/h): 8 subjects x 15 s walks at 1-6 km/h; its RMS is ``calibration_drift_std_rad``;
    the 95 % interval coverage with that value and without it.
 
-    .venv/bin/python bench/hybrid_validation.py [prior] [drift] [--backend python|native]
+3. ``grf_fit``: the F_z scale fit's prior weight ``grf_fit_prior_s`` (docs/hybrid.md, "Noise
+   adaptation") on trials too short for the body mass estimate to converge: 8 subjects x walks at
+   2, 4, 6 km/h (input case IV) and runs at 9, 13 km/h (III), force sensor removed from a time on
+   (``SHORT_TRIALS``: 1.5 s trials from 0.75 s, 4 s from 2 s, 2 s trials with 0.25, 0.35 and
+   0.5 s of sensor); F_z NRMSE (%) in the dropout after 0.3 s, per candidate value, with each
+   value's worst ratio to the best value of a scenario.
+
+    .venv/bin/python bench/hybrid_validation.py [prior] [drift] [grf_fit] [--backend python|native]
 """
 import argparse
 import functools
@@ -94,17 +101,49 @@ def drift():
           f'{np.mean(coverage["default"]):.3f} with the default')
 
 
+#: (trial duration, sensor removed from) [s] of the grf_fit scenarios
+SHORT_TRIALS = ((1.5, 0.75), (4.0, 2.0), (2.0, 0.5), (2.0, 0.35), (2.0, 0.25))
+GRF_FIT_PRIORS_S = (2.0, 0.5, 0.25, 0.1, 0.05)
+
+
+def grf_fit():
+    rows = {}
+    for duration, off in SHORT_TRIALS:
+        for task, speeds, case in (('walk', (2.0, 4.0, 6.0), 'IV'), ('run', (9.0, 13.0), 'III')):
+            estimators = {p: make_estimator('hybrid', input_case=case, grf_fit_prior_s=p)
+                          for p in GRF_FIT_PRIORS_S}
+            errors = {p: [] for p in GRF_FIT_PRIORS_S}
+            for subject in range(8):
+                for speed in speeds:
+                    trial = simulate_trial(get_subject(subject, seed=SEED), task, speed, duration,
+                                           200.0, seed=50 + subject,
+                                           faults=Faults(dropout_windows=[(off, duration + 1.0)]))
+                    ms = measurements_from_trial(trial)
+                    for p, estimator in estimators.items():
+                        errors[p].append(scores(estimator, trial, ms, 0.3)[3])
+            rows[f'{task}, {duration:g} s, sensor for {off:g} s'] = {p: np.mean(v) for p, v in errors.items()}
+    print('| scenario | ' + ' | '.join(f'grf_fit_prior_s {p:g}' for p in GRF_FIT_PRIORS_S) + ' |')
+    print('|---|' + '---|' * len(GRF_FIT_PRIORS_S))
+    for label, by_prior in rows.items():
+        print(f'| {label} | ' + ' | '.join(f'{by_prior[p]:.2f}' for p in GRF_FIT_PRIORS_S) + ' |')
+    worst = {p: max(r[p] / min(r.values()) for r in rows.values()) for p in GRF_FIT_PRIORS_S}
+    mean = {p: np.mean([r[p] for r in rows.values()]) for p in GRF_FIT_PRIORS_S}
+    print('| mean | ' + ' | '.join(f'{mean[p]:.2f}' for p in GRF_FIT_PRIORS_S) + ' |')
+    print('| worst ratio to the best | ' + ' | '.join(f'{worst[p]:.3f}' for p in GRF_FIT_PRIORS_S) + ' |')
+
+
 def main():
     global make_estimator
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('parts', nargs='*', metavar='{prior,drift}', help='default: both')
+    parser.add_argument('parts', nargs='*', metavar='{prior,drift,grf_fit}', help='default: all')
     parser.add_argument('--backend', default='native', choices=['native', 'python'])
     args = parser.parse_args()
-    if set(args.parts) - {'prior', 'drift'}:
-        parser.error(f'unknown part(s) {sorted(set(args.parts) - {"prior", "drift"})}; choose prior, drift')
+    parts = {'prior': prior, 'drift': drift, 'grf_fit': grf_fit}
+    if set(args.parts) - set(parts):
+        parser.error(f'unknown part(s) {sorted(set(args.parts) - set(parts))}; choose {", ".join(parts)}')
     make_estimator = functools.partial(make_estimator, backend=args.backend)
-    for part in args.parts or ['prior', 'drift']:
-        {'prior': prior, 'drift': drift}[part]()
+    for part in args.parts or list(parts):
+        parts[part]()
 
 
 if __name__ == '__main__':
