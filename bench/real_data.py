@@ -16,6 +16,11 @@ apart. Kuopio is one stride: a check of real IMU signals, not a benchmark.
     .venv/bin/python bench/real_data.py [--real ../shared/real-gait] [--work out/real_data]
         [--sim-mix 0.5] [--minutes 1] [--models DIR] [--write-doc docs/real_data.md] [--shipped-only]
 
+``--write-doc MD`` replaces the results block of MD (docs/real_data.md) and, for the shipped
+models, writes table (a)'s means to ``results/real_data.csv`` beside MD and into the real-data
+block of ``results.md`` there (``ankle_estimator.evaluation.real_headline``), the figures beside
+the simulated headline.
+
 ``--models DIR``: candidate models ``DIR/lstm_case<C>.safetensors`` instead of the shipped ones,
 in (a) and as the start of (b); the hybrid then takes its F_z from the same model (no
 end-to-end model), as ``ankle_eval --model`` does.
@@ -29,6 +34,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ankle_estimator.evaluation import real_headline
 
 ROOT = Path(__file__).resolve().parents[1]
 METRICS = (('ankle_nrmse_offset_free', 'θ offset-free'), ('ankle_nrmse', 'θ raw'),
@@ -105,22 +112,33 @@ def loso(bags_dir: Path, work: Path, sim_mix: float, minutes: float,
     return rows
 
 
-def table(rows: list, title: str) -> str:
-    """Markdown: (dataset, estimator) x metric, mean over trials (trial count in brackets)."""
+def summary(rows: list) -> list:
+    """Per (dataset, task, estimator): the trial count and every metric's mean over the trials
+    (None where no trial has it); walking first, Kuopio after the other walks."""
     groups = sorted({(r['dataset'], r['task']) for r in rows},
                     key=lambda g: (g[1] != 'walk', g[0] == 'kuopio', g[0]))
-    head = ['data', 'estimator'] + [label for _, label in METRICS]
-    lines = [f'**{title}**', '', '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    out = []
     for d, task in groups:
         for est in ESTIMATORS:
             mine = [r for r in rows if r['estimator'] == est and r['dataset'] == d and r['task'] == task]
             if not mine:
                 continue
-            cells = []
+            means = {}
             for metric, _ in METRICS:
                 v = [float(r[metric]) for r in mine if r[metric] not in ('', 'nan')]
-                cells.append(f'{np.mean(v):.2f}' if v else '–')
-            lines.append(f'| {d} ({task}, {len(mine)}) | {LABELS[est]} | ' + ' | '.join(cells) + ' |')
+                means[metric] = float(np.mean(v)) if v else None
+            out.append({'dataset': d, 'task': task, 'trials': len(mine), 'estimator': est} | means)
+    return out
+
+
+def table(rows: list, title: str) -> str:
+    """Markdown: (dataset, estimator) x metric, mean over trials (trial count in brackets)."""
+    head = ['data', 'estimator'] + [label for _, label in METRICS]
+    lines = [f'**{title}**', '', '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for s in summary(rows):
+        cells = ['–' if s[metric] is None else f'{s[metric]:.2f}' for metric, _ in METRICS]
+        lines.append(f'| {s["dataset"]} ({s["task"]}, {s["trials"]}) | {LABELS[s["estimator"]]} | '
+                     + ' | '.join(cells) + ' |')
     return '\n'.join(lines) + '\n'
 
 
@@ -164,7 +182,9 @@ def main():
     p.add_argument('--minutes', type=float, default=1.0, help='fine-tuning limit per fold [min]')
     p.add_argument('--models', metavar='DIR',
                    help='candidate models DIR/lstm_case<C>.safetensors instead of the shipped ones')
-    p.add_argument('--write-doc', metavar='MD', help='replace the results block of this file')
+    p.add_argument('--write-doc', metavar='MD',
+                   help='replace the results block of this file; beside it, write table (a) to '
+                        'results/real_data.csv and into results.md\'s real-data block')
     p.add_argument('--shipped-only', action='store_true',
                    help='(a) only, with the per-trial angles and F_z (~1 min; no fine-tuning)')
     args = p.parse_args()
@@ -196,7 +216,12 @@ def main():
         per_trial_check(tuned) + '.', ''])
     print(text)
     if args.write_doc:
-        write_block(Path(args.write_doc), text)
+        doc = Path(args.write_doc)
+        write_block(doc, text)
+        if not args.models:             # the shipped models' figures: beside results.md's headline
+            real_headline.write_csv(summary(shipped), doc.parent / 'results' / real_headline.CSV_NAME)
+            if (doc.parent / 'results.md').is_file():
+                real_headline.refresh(doc.parent / 'results.md')
 
 
 if __name__ == '__main__':

@@ -56,6 +56,7 @@ from ankle_estimator import contract as c
 from ankle_estimator.core import metrics
 from ankle_estimator.core.auto_case import AUTO
 from ankle_estimator.core.factory import ESTIMATORS, INPUT_CASES
+from ankle_estimator.evaluation import real_headline
 from ankle_estimator.interface import one_line
 from ankle_estimator.io.remap import add_remap_argument, parse_remaps
 
@@ -537,13 +538,18 @@ def merge_phase(results: list) -> dict:
     return phase
 
 
-def tables_markdown(tables: list) -> str:
-    parts, section = [], None
+def tables_markdown(tables: list, after: dict = None) -> str:
+    """The tables under their sections' headings; ``after``: text that ends a section, by name."""
+    parts, section, after = [], None, after or {}
     for name, table in tables:
         if name != section:
+            if section in after:
+                parts.append(after[section])
             parts.append(f'## {name}\n')
             section = name
         parts.append(table.markdown())
+    if section in after:
+        parts.append(after[section])
     return '\n'.join(parts)
 
 
@@ -551,11 +557,13 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
                  bags: list, seconds: float, main_case: str, test_set: str = '',
                  code: str = 'unknown', held_out_only: bool = False) -> dict:
     """results.md, results/*.csv and img/results_*.png under ``out``; returns the paths.
+    results.md carries the real-data figures beside its headline when ``out/results`` holds
+    bench/real_data.py's (``ankle_estimator.evaluation.real_headline``).
     ``code``: the git commit the results were computed with (taken before any output is
     written, so that rewriting tracked result files does not mark it dirty);
     ``held_out_only``: every bag is of the generated test set (the title says so)."""
     from ankle_estimator.evaluation.plots import plot_gait_cycle, plot_speed_bars, plot_traces
-    from ankle_estimator.evaluation.tables import write_scores_csv
+    from ankle_estimator.evaluation.tables import HEADLINE, write_scores_csv
 
     csv_dir, img_dir = out / 'results', out / 'img'
     csv_dir.mkdir(parents=True, exist_ok=True)
@@ -573,6 +581,7 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
         images.append(('Error over the gait cycle',
                        plot_gait_cycle(phase, img_dir / 'results_gait_cycle.png', main_case)))
     paths['png'] = [p for _, p in images]
+    real = real_headline.block(csv_dir / real_headline.CSV_NAME)   # bench/real_data.py's figures
     datasets = sorted({s.get('dataset', 'simulated') for s in scores})
     title = ('the estimators on held-out simulated subjects' if held_out_only
              else f'the estimators on {len(bags)} {", ".join(datasets)} bag{"s" * (len(bags) > 1)}'
@@ -599,7 +608,7 @@ def write_report(out: Path, scores: list, tables: list, phase: dict, trace, comm
         f'Code: git {code}; models: the shipped defaults (`ankle_estimator/models/`).',
         '', 'CSV of every table and of every trial: `results/`. The estimators on real '
         'recordings: [real_data.md](real_data.md) (`bench/real_data.py`).', '',
-        tables_markdown(tables), '## Plots', '']
+        tables_markdown(tables, {HEADLINE: real} if real else {}), '## Plots', '']
     rel = lambda p: os.path.relpath(p, out)   # noqa: E731
     for title, p in images:
         lines += [f'### {title}', '', f'![{title}]({rel(p)})', '']

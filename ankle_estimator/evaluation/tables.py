@@ -170,6 +170,7 @@ def dataset_label(score: dict) -> str:
 
 
 #: The README's headline table: (row label, metric, tasks it averages over), and its columns.
+HEADLINE = 'Headline (README)'   # the section of the headline table
 HEADLINE_ROWS = (('F_z, force sensor working', 'grf_nrmse_sensor', ('walk', 'run')),
                  ('F_z, inside dropouts', 'grf_nrmse_dropout', ('walk', 'run')),
                  ('ankle angle, offset-free', 'ankle_nrmse_offset_free', ('walk',)),
@@ -207,7 +208,7 @@ def build_tables(scores: list, main_case: str = 'IV') -> list:
     tasks = _present((s['task'] for s in main), TASKS)
     walks = [s for s in main if s['task'] == 'walk']
     speeds = sorted({s['speed_kmh'] for s in walks if np.isfinite(s['speed_kmh'])})
-    out = [('Headline (README)', headline_table(main, main_case))]
+    out = [(HEADLINE, headline_table(main, main_case))]
     label = lambda s: s['estimator']   # noqa: E731
     rows = [LABELS[x] for x in labels]
     relabel = lambda cells: {(LABELS[r], col): v for (r, col), v in cells.items()}   # noqa: E731

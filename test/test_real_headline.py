@@ -1,0 +1,55 @@
+"""The real-data figures beside results.md's simulated headline (ankle_estimator.evaluation.
+real_headline): rendered from bench/real_data.py's CSV, kept by ankle_eval, refreshed in place."""
+from ankle_estimator.evaluation import real_headline as rh
+from ankle_estimator.evaluation.evaluate import tables_markdown
+from ankle_estimator.evaluation.tables import HEADLINE
+
+
+def _row(dataset, task, estimator, fz_drop, theta):
+    return {'dataset': dataset, 'task': task, 'trials': 12, 'estimator': estimator,
+            'grf_nrmse_sensor': 0.37, 'grf_nrmse_dropout': fz_drop,
+            'ankle_nrmse_offset_free': theta, 'ankle_nrmse': None}
+
+
+def _csv(tmp_path):
+    rows = [_row('schreiber2019', 'walk', 'ukf', 37.53, 2.97),
+            _row('schreiber2019', 'walk', 'hybrid', 8.61, 1.97),
+            _row('hamner2013', 'run', 'hybrid', 6.84, 2.75)]
+    return rh.write_csv(rows, tmp_path / 'results' / rh.CSV_NAME)
+
+
+def test_the_block_shows_every_dataset_and_metric_measured(tmp_path):
+    text = rh.block(_csv(tmp_path))
+    assert text.startswith(rh.BEGIN) and text.rstrip().endswith(rh.END)
+    lines = text.splitlines()
+    assert '| schreiber2019 (walk, 12 trials): F_z, inside dropouts | 8.61 | 37.53 | – |' in lines
+    assert '| hamner2013 (run, 12 trials): ankle angle, offset-free | 2.75 | – | – |' in lines
+    # a metric no estimator has (the raw angle here) has no row
+    assert not [line for line in lines if line.endswith(': ankle angle | – | – | – |')]
+    assert rh.block(tmp_path / 'missing.csv') == ''
+
+
+def test_refresh_replaces_only_the_block(tmp_path):
+    _csv(tmp_path)
+    md = tmp_path / 'results.md'
+    md.write_text(f'# Results\n\nheadline\n\n{rh.BEGIN}\nold figures\n{rh.END}\n\n## Next\n')
+    assert rh.refresh(md)
+    text = md.read_text()
+    assert 'old figures' not in text and '8.61' in text
+    assert text.startswith('# Results\n\nheadline\n\n') and text.endswith(f'{rh.END}\n\n## Next\n')
+    plain = tmp_path / 'plain.md'
+    plain.write_text('# no block\n')
+    assert not rh.refresh(plain) and plain.read_text() == '# no block\n'
+
+
+def test_the_block_ends_the_headline_section():
+    class Table:
+        def __init__(self, text):
+            self.text = text
+
+        def markdown(self):
+            return self.text
+    text = tables_markdown([(HEADLINE, Table('HEAD')), ('Paper tables', Table('PAPER'))],
+                           {HEADLINE: 'REAL'})
+    assert text.index('HEAD') < text.index('REAL') < text.index('## Paper tables')
+
