@@ -14,7 +14,7 @@ of the trial's true range, mean over trials; walking (Schreiber, Kuopio) and run
 apart. Kuopio is one stride: a check of real IMU signals, not a benchmark.
 
     .venv/bin/python bench/real_data.py [--real ../shared/real-gait] [--work out/real_data]
-        [--sim-mix 0.5] [--minutes 1] [--models DIR] [--write-doc docs/real_data.md] [--shipped-only]
+        [--sim-mix 0.5] [--minutes 10] [--models DIR] [--write-doc docs/real_data.md] [--shipped-only]
 
 ``--write-doc MD`` replaces the results block of MD (docs/real_data.md) and, for the shipped
 models, writes table (a)'s means to ``results/real_data.csv`` beside MD and into the real-data
@@ -179,7 +179,10 @@ def main():
     p.add_argument('--real', default=str(ROOT.parent / 'shared' / 'real-gait'))
     p.add_argument('--work', default=str(ROOT / 'out' / 'real_data'))
     p.add_argument('--sim-mix', type=float, default=0.5)
-    p.add_argument('--minutes', type=float, default=1.0, help='fine-tuning limit per fold [min]')
+    p.add_argument('--minutes', type=float, default=10.0,
+                   help='fine-tuning limit per fold [min]: a cap, early stopping on the '
+                        'validation subject ends a fold first (a time limit that binds would '
+                        'make (b) depend on the machine\'s load)')
     p.add_argument('--models', metavar='DIR',
                    help='candidate models DIR/lstm_case<C>.safetensors instead of the shipped ones')
     p.add_argument('--write-doc', metavar='MD',

@@ -1,8 +1,13 @@
 """The real-data figures beside results.md's simulated headline (ankle_estimator.evaluation.
 real_headline): rendered from bench/real_data.py's CSV, kept by ankle_eval, refreshed in place."""
+import csv
+from pathlib import Path
+
 from ankle_estimator.evaluation import real_headline as rh
 from ankle_estimator.evaluation.evaluate import tables_markdown
 from ankle_estimator.evaluation.tables import HEADLINE
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _row(dataset, task, estimator, fz_drop, theta):
@@ -53,3 +58,30 @@ def test_the_block_ends_the_headline_section():
                            {HEADLINE: 'REAL'})
     assert text.index('HEAD') < text.index('REAL') < text.index('## Paper tables')
 
+
+def test_the_published_results_carry_the_published_real_figures():
+    """docs/results.md's real-data block is the one of docs/results/real_data.csv (written by
+    `bench/real_data.py --write-doc docs/real_data.md`), in its headline section."""
+    md = (ROOT / 'docs' / 'results.md').read_text()
+    block = rh.block(ROOT / 'docs' / 'results' / rh.CSV_NAME)
+    assert block and block in md
+    assert md.index(f'## {HEADLINE}') < md.index(rh.BEGIN) < md.index('## Paper tables')
+
+
+def test_the_readme_real_figures_are_the_published_ones():
+    """The README's "On real people" table: every figure is docs/results/real_data.csv's, to the
+    digits written (rows: Schreiber walking, Hamner running; columns hybrid, UKF, LSTM)."""
+    with open(ROOT / 'docs' / 'results' / rh.CSV_NAME) as f:
+        value = {(r['dataset'], r['estimator'], m): r[m] for r in csv.DictReader(f) for m, _ in rh.METRICS}
+    text = (ROOT / 'README.md').read_text()
+    table = text[text.index('**On real people**'):].split('\n\n')[1].splitlines()[2:]
+    metric = {'ankle angle, offset-free': 'ankle_nrmse_offset_free',
+              'F_z inside the dropout': 'grf_nrmse_dropout'}
+    assert len(table) == 4
+    for line in table:
+        label, *cells = [c.strip() for c in line.strip('|').split('|')]
+        dataset = {'walking': 'schreiber2019', 'running': 'hamner2013'}[label.split(' ')[0].rstrip(':')]
+        m = next(v for k, v in metric.items() if label.endswith(k))
+        for est, cell in zip(('hybrid', 'ukf', 'lstm'), cells):
+            digits = len(cell.split('.')[1]) if '.' in cell else 0
+            assert cell == f'{float(value[dataset, est, m]):.{digits}f}', (line, est)

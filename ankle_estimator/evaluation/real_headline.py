@@ -53,7 +53,7 @@ def block(csv_path: Path) -> str:
             values = [cell.get((dataset, task, est, metric), '') for est, _ in ESTIMATORS]
             if not any(values):
                 continue
-            lines.append(f'| {dataset} ({task}, {trials} trials): {label} | '
+            lines.append(f'| {dataset} ({task}, {trials} trial{"s" * (trials != "1")}): {label} | '
                          + ' | '.join(f'{float(v):.2f}' if v else '–' for v in values) + ' |')
     return '\n'.join(lines + ['', END]) + '\n'
 
