@@ -103,7 +103,7 @@ def drift():
 
 #: (trial duration, sensor removed from) [s] of the grf_fit scenarios
 SHORT_TRIALS = ((1.5, 0.75), (4.0, 2.0), (2.0, 0.5), (2.0, 0.35), (2.0, 0.25))
-GRF_FIT_PRIORS_S = (2.0, 0.5, 0.25, 0.1, 0.05)
+GRF_FIT_PRIORS_S = (2.0, 1.0, 0.5, 0.25, 0.1)
 
 
 def grf_fit():

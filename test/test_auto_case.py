@@ -191,7 +191,7 @@ def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, 
 
 def test_by_default_a_5_s_outage_stays_in_the_richer_case_and_beats_switching(walk, replays):
     """The default case_switch_s (5 s) leaves a 5 s force-sensor outage to imu_grf's LSTM: no
-    switch, and F_z in the second half at most the switching run's (measured 1.92 vs 3.36 %)."""
+    switch, and F_z in the second half at most the switching run's (measured 2.23 vs 3.36 %)."""
     default = replays['auto_default']
     assert len(default['case_log']) == 1 and 'input case imu_grf' in default['case_log'][0]
     errors = {case: second_half_fz(replays[case], walk) for case in ('auto_default', 'auto')}

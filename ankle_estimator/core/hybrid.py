@@ -99,7 +99,7 @@ class HybridConfig:
     theta_check_start_s: float = 0.2    # the LSTM's settling after a (re)start, not checked [s]
     theta_r_scale_max: float = 1000.0   # bound of the R scale (>= 1) [1]
     grf_fit_window_s: float = 5.0       # window of the F_z scale fit's means [s]
-    grf_fit_prior_s: float = 0.25       # weight of its prior (the body weight in use) [s of data]
+    grf_fit_prior_s: float = 1.0        # weight of its prior (the body weight in use) [s of data]
 
     @classmethod
     def from_dict(cls, values: dict) -> 'HybridConfig':
