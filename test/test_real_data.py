@@ -47,10 +47,10 @@ def _per_trial(scores, dataset, metric):
 MEASURED = {
     ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.97,
     ('schreiber2019', 'ukf', 'ankle_nrmse_offset_free'): 2.97,
-    ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 8.49,
+    ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 8.44,
     ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.75,
     ('hamner2013', 'ukf', 'ankle_nrmse_offset_free'): 3.07,
-    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 6.32,
+    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 6.58,
 }
 
 

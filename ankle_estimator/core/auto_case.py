@@ -10,7 +10,7 @@ out; the case is always the richest of :data:`CASE_ORDER` whose sensors are not 
 A sensor that drops out for a few seconds is better left to the richer case's LSTM, which is
 trained with force-sensor dropouts and carries F_z through them: on walks of people no model saw
 (bench/auto_case_outage.py, docs/hybrid_node.md), through a 5 s force-sensor outage F_z was
-1.75 % (normalized RMSE) staying in imu_grf and 2.69 % switching to imu_only after 0.5 s; through
+1.93 % (normalized RMSE) staying in imu_grf and 2.69 % switching to imu_only after 0.5 s; through
 a 20 s outage 1.86 % staying and 1.75 % switching after 0.5 s or 5 s. hybrid_node's default
 ``case_switch_s`` is therefore 5 s.
 
