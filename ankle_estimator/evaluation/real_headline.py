@@ -2,10 +2,10 @@
 
 ``bench/real_data.py --write-doc`` scores the shipped models on the imported real development set
 (docs/real_data.md, table (a)) and keeps the means per dataset in ``results/real_data.csv`` beside
-results.md; this module renders them as results.md's block "Beside it, on real recordings", which both
-``ankle_eval --out`` (when it writes results.md next to such a CSV) and bench/real_data.py (when
-the figures change) put between the block's markers. Normalized RMSE in % of the trial's true
-range, the mean over a dataset's trials.
+results.md. This module renders them as results.md's block "Beside it, on real recordings",
+which both ``ankle_eval --out`` (when it writes results.md next to such a CSV) and
+bench/real_data.py (when the figures change) put between the block's markers. Normalized RMSE in %
+of the trial's true range, the mean over a dataset's trials.
 """
 import csv
 from pathlib import Path
