@@ -45,9 +45,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from real_data import PROTOCOL, ROOT, import_bags, sidecar, write_block  # noqa: E402
+from real_data import PROTOCOL, ROOT, import_bags, sidecar  # noqa: E402
 
 from ankle_estimator.core.calibration import LSTM_SETTLE_S  # noqa: E402
+from ankle_estimator.evaluation.real_headline import write_block  # noqa: E402
 
 CANDIDATES = ('offset (model file)', 'scale', 'head refit')
 LABELS = ('uncalibrated', 'output offset', 'offset', *CANDIDATES)

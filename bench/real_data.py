@@ -167,13 +167,6 @@ def per_trial_table(rows: list) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def write_block(doc: Path, text: str, begin: str = BEGIN, end: str = END) -> None:
-    """Replace what is between the markers ``begin`` and ``end`` of ``doc`` by ``text``."""
-    old = doc.read_text()
-    a, b = old.index(begin) + len(begin), old.index(end)
-    doc.write_text(old[:a] + '\n' + text + old[b:])
-
-
 def main():
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--real', default=str(ROOT.parent / 'shared' / 'real-gait'))
@@ -220,7 +213,7 @@ def main():
     print(text)
     if args.write_doc:
         doc = Path(args.write_doc)
-        write_block(doc, text)
+        real_headline.write_block(doc, text, BEGIN, END)
         if not args.models:             # the shipped models' figures: beside results.md's headline
             real_headline.write_csv(summary(shipped), doc.parent / 'results' / real_headline.CSV_NAME)
             if (doc.parent / 'results.md').is_file():

@@ -34,13 +34,19 @@ def write_csv(rows: list, path: Path) -> Path:
 
 def block(csv_path: Path) -> str:
     """The block (markers included) from the CSV at ``csv_path``; '' when there is none."""
+    inner = _figures(csv_path)
+    return f'{BEGIN}\n{inner}{END}\n' if inner else ''
+
+
+def _figures(csv_path: Path) -> str:
+    """What stands between the block's markers: heading, protocol, table; '' without the CSV."""
     if not csv_path.is_file():
         return ''
     with open(csv_path) as f:
         rows = list(csv.DictReader(f))
     groups = list(dict.fromkeys((r['dataset'], r['task'], r['trials']) for r in rows))
     cell = {(r['dataset'], r['task'], r['estimator'], m): r[m] for r in rows for m, _ in METRICS}
-    lines = [BEGIN, '### Beside it, on real recordings: the same shipped models on the real '
+    lines = ['### Beside it, on real recordings: the same shipped models on the real '
              'development set', '',
              'docs/real_data.md, table (a) (`bench/real_data.py --write-doc docs/real_data.md`): '
              'people no model was trained or tuned on, recorded in gait labs (the force sensor '
@@ -55,16 +61,23 @@ def block(csv_path: Path) -> str:
                 continue
             lines.append(f'| {dataset} ({task}, {trials} trial{"s" * (trials != "1")}): {label} | '
                          + ' | '.join(f'{float(v):.2f}' if v else '–' for v in values) + ' |')
-    return '\n'.join(lines + ['', END]) + '\n'
+    return '\n'.join(lines) + '\n\n'
 
 
 def refresh(results_md: Path) -> bool:
     """Rewrite the block of ``results_md`` from the CSV beside it; False (file untouched) when
     the file has no block or there is no CSV."""
+    inner = _figures(results_md.parent / 'results' / CSV_NAME)
     text = results_md.read_text()
-    new = block(results_md.parent / 'results' / CSV_NAME)
-    if BEGIN not in text or END not in text or not new:
+    if BEGIN not in text or END not in text or not inner:
         return False
-    a, b = text.index(BEGIN), text.index(END) + len(END) + 1
-    results_md.write_text(text[:a] + new + text[b:])
+    write_block(results_md, inner, BEGIN, END)
     return True
+
+
+def write_block(doc: Path, text: str, begin: str, end: str) -> None:
+    """Replace what is between the markers ``begin`` and ``end`` of ``doc`` by ``text`` (the
+    generated blocks of the docs: this module's, bench/real_data.py's and others)."""
+    old = doc.read_text()
+    a, b = old.index(begin) + len(begin), old.index(end)
+    doc.write_text(old[:a] + '\n' + text + old[b:])

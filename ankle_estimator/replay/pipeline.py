@@ -156,7 +156,7 @@ class NodePipeline:
     diagnostics) on bag messages, without ROS: validation and matching by the assembler, one
     estimator step per accepted IMU sample, the node's resets and counters."""
 
-    def __init__(self, estimator, config: NodeConfig, imu_stamp_ns: np.ndarray,
+    def __init__(self, estimator, config: NodeConfig, imu_stamp_s: np.ndarray,
                  imu_log_ns: np.ndarray, imu_gyro: list, imu_acc: list, imu_frames=None,
                  batch: bool = False):
         self.estimator, self.config = estimator, config
@@ -165,7 +165,7 @@ class NodePipeline:
         # a new timeline) of those not stepped yet
         self._deferred: Optional[list] = [] if batch else None
         self.assembler = MeasurementAssembler(config.sync)
-        self._stamp = stamp_seconds(imu_stamp_ns).tolist()
+        self._stamp = imu_stamp_s.tolist()        # header stamps [s] (stamp_seconds)
         self._log_ns = imu_log_ns.tolist()
         self._gyro, self._acc = imu_gyro, imu_acc
         self._frames = imu_frames
@@ -505,9 +505,9 @@ class ReplayInput:
         if imu is None or not len(imu):
             raise ReplayError(f'{bag.path}: no {c.IMU} messages, nothing to step the estimator on')
         frames = lambda s: s.values['frame_id'].tolist() if 'frame_id' in s.values else None  # noqa: E731
-        self.imu = imu.stamp_ns, imu.log_ns, imu['gyro_y'].tolist(), imu['acc_z'].tolist(), \
-            frames(imu)
-        self.imu_stamp_s = stamp_seconds(imu.stamp_ns)     # the IMU's header stamps [s], as the node's
+        # header stamps [s] as the node computes them, log times [ns], gyro, acc, frame ids
+        self.imu = stamp_seconds(imu.stamp_ns), imu.log_ns, imu['gyro_y'].tolist(), \
+            imu['acc_z'].tolist(), frames(imu)
         self.values = {}
         grf = bag.get(c.GRF)
         if grf is not None:

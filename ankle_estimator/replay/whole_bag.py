@@ -119,8 +119,8 @@ def _plan(pipe, prepared, values: dict, events):
     imu_pos = np.flatnonzero(is_imu)
     imu_index = index[imu_pos]
     n = len(imu_pos)
-    _, _, imu_gyro, imu_acc, _ = prepared.imu
-    t = prepared.imu_stamp_s[imu_index]
+    imu_stamp_s, _, imu_gyro, imu_acc, _ = prepared.imu
+    t = imu_stamp_s[imu_index]
     logs_imu = logs[imu_pos]
     gyro = np.asarray(imu_gyro, float)[imu_index]
     acc = np.asarray(imu_acc, float)[imu_index]
