@@ -85,3 +85,22 @@ def test_the_readme_real_figures_are_the_published_ones():
         for est, cell in zip(('hybrid', 'ukf', 'lstm'), cells):
             digits = len(cell.split('.')[1]) if '.' in cell else 0
             assert cell == f'{float(value[dataset, est, m]):.{digits}f}', (line, est)
+
+
+def test_the_real_data_banners_of_the_docs_are_the_published_figures():
+    """Every docs page that makes accuracy claims on simulated subjects opens with the same
+    "Real recordings" banner; its figures are docs/results/real_data.csv's, to the digits written
+    (walking: angle offset-free hybrid / UKF / LSTM, F_z in a dropout; running the same)."""
+    import re
+    with open(ROOT / 'docs' / 'results' / rh.CSV_NAME) as f:
+        value = {(r['dataset'], r['estimator'], m): r[m] for r in csv.DictReader(f) for m, _ in rh.METRICS}
+    expected = [(d, e, m) for d in ('schreiber2019', 'hamner2013')
+                for m in ('ankle_nrmse_offset_free', 'grf_nrmse_dropout') for e in ('hybrid', 'ukf', 'lstm')]
+    pages = ('hybrid.md', 'end_to_end.md', 'estimators_filters.md', 'hybrid_node.md', 'lstm.md', 'faults.md')
+    for page in pages:
+        banner = (ROOT / 'docs' / page).read_text().splitlines()[2]
+        assert banner.startswith('> **Real recordings.**'), page
+        figures = re.findall(r'(\d+\.\d+)(?= %| /|,|;|\.$| and)', banner.split('real_data.md')[-1])
+        assert len(figures) == len(expected), (page, figures)
+        for cell, key in zip(figures, expected):
+            assert cell == f'{float(value[key]):.{len(cell.split(".")[1])}f}', (page, key, cell)
