@@ -9,8 +9,10 @@ fault) and is published at its deadline ``t0 + k / rate_hz``: no drift.
 
 In its own process (the ``sim_node`` console script, ``publish_thread=True``) a publishing
 thread sleeps to each deadline on the monotonic clock (absolute deadlines: the time a publish
-takes never shifts the next one) while a second thread simulates and serializes the chunks
-ahead; ``summary()`` reports how late after its deadline each sample went out. Under
+takes never shifts the next one) while a process of its own simulates and serializes the chunks
+ahead (:mod:`ankle_sim.sim_process`: in a thread its numpy calls held the GIL and made the
+publishing thread late) and a second thread receives them; ``summary()`` reports how late after
+its deadline each sample went out. Under
 ``use_sim_time`` (the clock from ``/clock``), and when the node shares an executor with other
 nodes of the process (the class's default: its readers there are served by the same executor,
 which a thread would outpace), an rclpy timer on the node clock publishes instead. Either way a late wake-up catches up on the samples it
@@ -38,10 +40,10 @@ parameters (defaults in config/sim_node.yaml):
 
 CHUNK_S = 0.2           # simulated at once (the simulator's cost is mostly per chunk) [s]
 MAX_PER_TICK = 3        # samples a late wake-up may publish: catch up in steps, never in a burst
-CHUNKS_AHEAD = 2        # chunks the simulating thread keeps ready for the publishing thread
+CHUNKS_AHEAD = 2        # chunks kept ready for the publishing thread
 START_LEAD_S = 0.05     # from the first chunk's simulation to t0: time to serialize it [s]
 ON_TIME_NS = 1_000_000  # an IMU sample published within this of its deadline is on time [ns]
-GIL_SWITCH_S = 0.0001   # the simulating thread yields the GIL to the publishing one this fast [s]
+GIL_SWITCH_S = 0.0001   # the receiving thread yields the GIL to the publishing one this fast [s]
 LATENESS_BIN_NS = 100_000   # resolution of the lateness histogram [ns]; last bin: >= 100 ms
 SETTLE_S = 0.5          # after wait_for_subscribers is met, so that every reader has matched [s]
 LINGER_S = 0.3          # after the last sample, before leaving the graph [s]
@@ -189,6 +191,7 @@ def sim_node_class():
     from ankle_estimator import contract as c
     from ankle_estimator.io.messages import trial_rows
     from ankle_estimator.ros.runtime import message_class
+    from ankle_sim.sim_process import serialized_rows
 
     class SimNode(Node):
         """Publishes the contract from a Simulator; ``done`` turns True after ``duration_s``.
@@ -215,9 +218,13 @@ def sim_node_class():
             self.t0_ns = None
             self._simulated = 0              # samples simulated so far
             self._chunk_start = self._chunk_end = 0   # samples of the current chunk
-            self._queue = []                 # per sample of the current chunk: [(publish, bytes)]
-            self._chunks = None              # serialized chunks from the simulating thread
-            self._threads = []               # simulating and publishing threads (system clock)
+            self._queue = []                 # the current chunk: [(publish, position, rows)]
+            self._chunks = None              # serialized chunks from the receiving thread
+            self._threads = []               # receiving and publishing threads (system clock)
+            self._process = None             # the simulating process (publishing thread only)
+            if publish_thread and not self.get_parameter('use_sim_time').value:
+                from ankle_sim.sim_process import SimulatingProcess
+                self._process = SimulatingProcess(self.cfg, CHUNKS_AHEAD, CHUNK_S, self.total)
             self._deadline0 = None           # monotonic deadline of sample 0 [ns] (threads)
             self._lateness = [0] * 1001      # IMU publish after its deadline, LATENESS_BIN_NS bins
             self.on_time = 0                 # IMU samples published within ON_TIME_NS
@@ -275,21 +282,25 @@ def sim_node_class():
                 return
             if self._settle_until is None:
                 self._settle_until = now + (int(SETTLE_S * 1e9) if need else 0)
-            if now < self._settle_until:
+            if now < self._settle_until or not (self._process is None or self._process.ready()):
                 return
             self._start_poll.cancel()
             self.destroy_timer(self._start_poll)
-            # before t0: the first strides take a while; the simulating thread starts a chunk
-            # behind, so that it never holds up the first samples
-            ahead = [self._simulate() for _ in range(CHUNKS_AHEAD)]
+            self._chunks = queue.Queue(maxsize=CHUNKS_AHEAD)
+            # before t0: the first strides take a while; simulated ahead, they never hold up
+            # the first samples (the process has them ready: it serializes them from t0)
+            ahead = [self._simulate() for _ in range(CHUNKS_AHEAD)] if self._process is None else []
             lead_ns = int(START_LEAD_S * 1e9)
             self.t0_ns = self.get_clock().now().nanoseconds + lead_ns
             deadline0 = time.monotonic_ns() + lead_ns      # t0 on the monotonic clock
-            self._chunks = queue.Queue(maxsize=CHUNKS_AHEAD)
-            self._make_current(self._serialize(ahead[0]))
-            for chunk in ahead[1:]:
-                if chunk.n:
-                    self._chunks.put(self._serialize(chunk))
+            if self._process is None:
+                self._make_current(self._serialize(ahead[0]))
+                for chunk in ahead[1:]:
+                    if chunk.n:
+                        self._chunks.put(self._serialize(chunk))
+            else:
+                self._process.start(self.t0_ns)
+                self._make_current(self._publishable(self._process.next_chunk()))
             task = self.cfg['task']
             speed = '' if task == 'sit_to_stand' else f' {self.cfg["speed_kmh"]:g} km/h'
             until = f'for {self.cfg["duration_s"]:g} s' if self.total else 'until stopped'
@@ -299,7 +310,7 @@ def sim_node_class():
                 self._timer = self.create_timer(1.0 / self.rate, self._guarded(self._tick))
                 return
             self._threads = [threading.Thread(target=self._guarded(target), name=name, daemon=True)
-                             for target, name in ((self._simulate_ahead, 'sim_node simulate'),
+                             for target, name in ((self._receive_ahead, 'sim_node receive'),
                                                   (lambda: self._publish_loop(deadline0),
                                                    'sim_node publish'))]
             for thread in self._threads:
@@ -313,24 +324,32 @@ def sim_node_class():
             self._simulated += n
             return self.sim.chunk(n)
 
-        def _serialize(self, chunk) -> list:
-            """Per sample of ``chunk`` (stamped from t0): its [(publish, bytes)]."""
-            samples = [[] for _ in range(chunk.n)]
-            for rows in trial_rows(chunk, self.t0_ns, truth=self.cfg['publish_truth']):
-                publish = self.pubs[rows.topic].publish
-                for i, data in zip(rows.sample.tolist(), rows.messages()):
-                    samples[i].append((publish, data))
-            return samples
+        def _serialize(self, chunk) -> tuple:
+            """``chunk`` (stamped from t0) ready to publish (:meth:`_publishable`)."""
+            return self._publishable(serialized_rows(chunk, self.t0_ns, self.cfg['publish_truth']))
 
-        def _make_current(self, samples: list) -> None:
-            """Make ``samples`` (:meth:`_serialize`'d) the chunk being published."""
-            self._queue = samples
-            self._chunk_start, self._chunk_end = self._chunk_end, self._chunk_end + len(samples)
+        def _publishable(self, serialized: tuple) -> tuple:
+            """``(n, [(publish, position, rows)])`` of a chunk's
+            :func:`~ankle_sim.sim_process.serialized_rows`: per topic, ``position[i]`` is the row
+            of sample ``i``'s message (-1: none). A few numpy calls per topic: the receiving
+            thread leaves the GIL and the cores to the publishing one."""
+            n, topic_rows = serialized
+            out = []
+            for topic, sample, rows in topic_rows:
+                position = np.full(n, -1)
+                position[sample] = np.arange(len(sample))
+                out.append((self.pubs[topic].publish, position.tolist(), rows))
+            return n, out
+
+        def _make_current(self, chunk: tuple) -> None:
+            """Make ``chunk`` (:meth:`_publishable`) the one being published."""
+            n, self._queue = chunk
+            self._chunk_start, self._chunk_end = self._chunk_end, self._chunk_end + n
 
         def _next_chunk(self) -> bool:
-            """Make the next chunk current: from the queue (the simulating thread's, or one
+            """Make the next chunk current: from the queue (the receiving thread's, or one
             simulated before t0), else simulated here (timer, use_sim_time). False if the node
-            ended (done) before the simulating thread delivered it."""
+            ended (done) before the receiving thread delivered it."""
             if not (self._threads or not self._chunks.empty()):
                 self._make_current(self._serialize(self._simulate()))
                 return True
@@ -342,13 +361,22 @@ def sim_node_class():
                     continue
             return False
 
-        def _simulate_ahead(self) -> None:
-            """Simulating thread: keep CHUNKS_AHEAD serialized chunks ready until the end."""
-            while not self.done and (self.total is None or self._simulated < self.total):
-                samples = self._serialize(self._simulate())
+        def _receive_ahead(self) -> None:
+            """Receiving thread: keep CHUNKS_AHEAD chunks of the simulating process ready until
+            its last (or the node's end)."""
+            while not self.done:
+                try:
+                    serialized = self._process.next_chunk()
+                except RuntimeError:
+                    if self.done:         # stop() ended the process
+                        return
+                    raise
+                if serialized is None:
+                    return
+                chunk = self._publishable(serialized)
                 while not self.done:
                     try:
-                        self._chunks.put(samples, timeout=0.1)
+                        self._chunks.put(chunk, timeout=0.1)
                         break
                     except queue.Full:
                         continue
@@ -366,8 +394,10 @@ def sim_node_class():
             while self.k < end:
                 if self.k == self._chunk_end and not self._next_chunk():
                     break
-                for publish, data in self._queue[self.k - self._chunk_start]:
-                    publish(data)
+                i = self.k - self._chunk_start
+                for publish, position, rows in self._queue:
+                    if position[i] >= 0:
+                        publish(rows[position[i]].tobytes())
                 if self._deadline0 is not None:
                     self._record_lateness(time.monotonic_ns() - self._deadline_ns(self.k))
                 self.k += 1
@@ -407,8 +437,11 @@ def sim_node_class():
                 self._next_chunk()     # after publishing, so that the next tick is ready
 
         def stop(self) -> None:
-            """End the publishing and simulating threads (done), waiting for them."""
+            """End the publishing and receiving threads and the simulating process (done),
+            waiting for them."""
             self.done = True
+            if self._process is not None:
+                self._process.close()
             for thread in self._threads:
                 thread.join()
 
@@ -443,6 +476,8 @@ def main(argv=None) -> int:
     if ours:
         print(f'sim_node: unexpected argument {ours[0]!r} (see --help)', file=sys.stderr)
         return 2
+    import gc
+
     import rclpy
 
     from ankle_estimator.ros.runtime import init_ros, make_executor
@@ -458,6 +493,7 @@ def main(argv=None) -> int:
             print(f'sim_node: {err}', file=sys.stderr)
             return 2
         executor = make_executor(node)
+        gc.freeze()      # what start-up made is never garbage: a full collection skips it
         while not (stop or node.done):
             executor.spin_once(timeout_sec=0.1)
         node.stop()

@@ -122,9 +122,15 @@ def _tail(log, n: int = 4000) -> str:
 
 
 def cpu_seconds(pid: int) -> float:
-    """User + system CPU time [s] of process ``pid``."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    """User + system CPU time [s] of process ``pid`` and its running children (sim_node's
+    simulating process); 0 for a process that has ended."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        children = [int(c) for task in Path(f'/proc/{pid}/task').iterdir()
+                    for c in (task / 'children').read_text().split()]
+    except (FileNotFoundError, ProcessLookupError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK + sum(cpu_seconds(c) for c in children)
 
 
 class Checker:
@@ -393,7 +399,7 @@ def table(results, args, load) -> str:
         ('of which the estimator node: IMU receipt to estimate receipt p50 / p99 / max [ms]',
          ('added_p50_ms', 'added_p99_ms', 'added_max_ms'), '{:.3f} / {:.3f} / {:.1f}'),
         ('CPU estimator node [% of a core]', 'cpu_node', '{:.0f}'),
-        ('CPU sim_node [% of a core]', 'cpu_sim', '{:.0f}'),
+        ('CPU sim_node, its simulating process included [% of a core]', 'cpu_sim', '{:.0f}'),
         ('CPU checker [% of a core]', 'cpu_checker', '{:.0f}'),
         ('start-up until subscribed and publishing [s]', 'startup_s', '{:.2f}'),
         ('exit code after SIGINT', 'node_exit', '{}'),

@@ -301,7 +301,13 @@ def test_signals_stop_both_cleanly_and_the_bag_is_complete(tmp_path, sig):
     assert 'Traceback' not in logs['sim'].read_text() + logs['rec'].read_text()
     assert 'published' in logs['sim'].read_text() and 'wrote' in logs['rec'].read_text()
     assert not (tmp_path / 'bag.partial').exists()
-    assert len(read_sensor_bag(tmp_path / 'bag').imu) > 100
+    imu = read_sensor_bag(tmp_path / 'bag').imu
+    assert len(imu) > 100
+    # header stamps are the node clock when the sample is published: the recorder's receipt
+    # time (its log time) follows within milliseconds (a start-up bug once put the stamps
+    # 140 ms before the publishing)
+    lag_ms = np.median(imu.log_ns - imu.stamp_ns) / 1e6
+    assert 0.0 <= lag_ms < 20.0, lag_ms
 
 
 @pytest.mark.ros
