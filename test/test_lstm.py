@@ -168,6 +168,32 @@ def test_short_training_run_converges():
     assert history[-1]['train_mse'] < 0.5 * history[0]['train_mse']
 
 
+def test_mass_error_puts_forces_in_body_weights_of_another_mass():
+    """--mass-error: trial i's force features and F_z / moment targets in body weights of
+    factor_i x its mass (what an estimator sees before it knows the user's mass); the angle and
+    the other inputs as without it."""
+    trials = [synthetic_trial(seconds=2.0, seed=s, mass=70.0) for s in range(2)]
+    fmap = FeatureMap('IV')
+    fmap.normalization, out_norm = ds.fit_normalization(trials, fmap)
+    factors = ds.mass_factors(2, 0.2, seed=5)
+    assert factors == ds.mass_factors(2, 0.2, seed=5) and ds.mass_factors(3, 0.0, 1) == [1.0] * 3
+    assert all(np.exp(-0.4) <= f <= np.exp(0.4) and f != 1.0 for f in factors)
+    plain, off = ds.SequenceData(trials, fmap, out_norm), ds.SequenceData(trials, fmap, out_norm, factors)
+    force = [i for i, name in enumerate(fmap.names) if name.startswith('grf_') and 'missing' not in name]
+    other = [i for i, name in enumerate(fmap.names) if i not in force]
+    for k, (t, f) in enumerate(zip(trials, factors)):
+        assert np.array_equal(off.X[k], fmap.from_trial(t, 70.0 * f))
+        assert np.array_equal(off.X[k][:, other], plain.X[k][:, other])
+        assert not np.allclose(off.X[k][:, force], plain.X[k][:, force])
+        y = off.Y[k] * out_norm.std + out_norm.mean
+        np.testing.assert_allclose(y[:, 2], t.grf_z_true / (70.0 * f * G), atol=1e-5)
+        np.testing.assert_allclose(y[:, 0], t.theta, atol=1e-6)
+    args = parse_args(['--epochs', '1', '--no-progress', '--mass-error', '0.2'])
+    for case, sd in (('III', 0.2), ('II', 0.0)):     # case II has no force input: nothing to do
+        _, meta, _ = fit_case(trials, [0], [1], case, args, log=lambda m: None)
+        assert meta['training']['mass_error_sd'] == sd
+
+
 def test_training_is_reproducible_from_seed(tmp_path):
     a = load_model(quick_model(tmp_path / 'a', epochs=1)).module.state_dict()
     b = load_model(quick_model(tmp_path / 'b', epochs=1)).module.state_dict()

@@ -80,10 +80,11 @@ def simulate(specs, rate_hz: float = 100.0, cohort_seed: int = 0, n_subjects: in
     return trials
 
 
-def targets(trial) -> np.ndarray:
+def targets(trial, body_mass_kg: float = None) -> np.ndarray:
     """Training targets (n, 4) in :data:`OUTPUTS` order: theta [rad], theta_dot [rad/s],
-    F_z / (m g) [BW], GRF moment about the ankle / (m g) [BW m]."""
-    weight = trial.body_mass_kg * G
+    F_z / (m g) [BW], GRF moment about the ankle / (m g) [BW m]; m = ``body_mass_kg``, by default
+    the trial's."""
+    weight = (trial.body_mass_kg if body_mass_kg is None else body_mass_kg) * G
     return np.column_stack([trial.theta, trial.theta_dot, trial.grf_z_true / weight,
                             trial.grf_torque_true / weight])
 
@@ -102,6 +103,15 @@ def summary(trials) -> dict:
                              float(max(t.body_mass_kg for t in trials))],
             'grf_missing_fraction': float(np.mean(np.concatenate(
                 [~np.asarray(t.grf_published, bool) for t in trials])))}
+
+
+def mass_factors(n: int, sd: float, seed: int) -> list:
+    """``n`` factors ``exp(N(0, sd^2))``, clipped to 2 sd: how far the mass an estimator
+    normalizes by may be from the user's (0: none)."""
+    if sd <= 0:
+        return [1.0] * n
+    z = np.clip(np.random.default_rng(seed).standard_normal(n), -2.0, 2.0)
+    return np.exp(sd * z).tolist()
 
 
 def split_trials(trials, mode: str, held_out_subject: int = None, val_fraction: float = 0.2,
@@ -130,12 +140,16 @@ def split_trials(trials, mode: str, held_out_subject: int = None, val_fraction: 
 class SequenceData:
     """Normalized features X and targets Y of a set of trials, for training and evaluation;
     ``valid``: the samples with ground truth (a recorded trial's reference may cover only part
-    of it: the others have target 0 and no weight)."""
+    of it: the others have target 0 and no weight). ``mass_factors`` (one per trial, default 1):
+    the force features and targets of trial i in body weights of ``mass_factors[i]`` times its
+    mass, as the estimators see a user whose mass they do not know yet."""
 
-    def __init__(self, trials, feature_map: FeatureMap, output_norm: Normalization):
+    def __init__(self, trials, feature_map: FeatureMap, output_norm: Normalization,
+                 mass_factors=None):
         self.trials = trials
-        self.X = [feature_map.from_trial(t) for t in trials]
-        y = [(targets(t) - output_norm.mean) / output_norm.std for t in trials]
+        masses = [t.body_mass_kg * f for t, f in zip(trials, mass_factors or [1.0] * len(trials))]
+        self.X = [feature_map.from_trial(t, m) for t, m in zip(trials, masses)]
+        y = [(targets(t, m) - output_norm.mean) / output_norm.std for t, m in zip(trials, masses)]
         self.valid = [np.isfinite(v).all(axis=1) for v in y]
         self.Y = [np.where(ok[:, None], v, 0.0).astype(np.float32) for v, ok in zip(y, self.valid)]
 

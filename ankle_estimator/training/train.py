@@ -236,8 +236,11 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
         fmap = FeatureMap(case)
         feat_norm, out_norm = ds.fit_normalization([trials[i] for i in train_idx], fmap)
         fmap.normalization = feat_norm
-    train = ds.SequenceData([trials[i] for i in train_idx], fmap, out_norm)
-    val = ds.SequenceData([trials[i] for i in val_idx], fmap, out_norm)
+    sd = getattr(args, 'mass_error', 0.0) if fmap_has_force(fmap) else 0.0
+    train = ds.SequenceData([trials[i] for i in train_idx], fmap, out_norm,
+                            ds.mass_factors(len(train_idx), sd, args.seed + 1))
+    val = ds.SequenceData([trials[i] for i in val_idx], fmap, out_norm,
+                          ds.mass_factors(len(val_idx), sd, args.seed + 2))
     t0 = time.monotonic()
     module, info = train_model(train, val, fmap, rate_hz, seed=args.seed, max_epochs=args.epochs,
                                minutes=args.minutes, progress=not args.no_progress, log=log,
@@ -267,6 +270,7 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
         'training': {'data': ds.summary(train_trials),
                      'validation_data': ds.summary([trials[i] for i in val_idx]),
                      'cohort_variation': getattr(args, 'cohort', 'paper'),
+                     'mass_error_sd': sd,
                      'seed': args.seed, 'quick': args.quick, 'git_commit': git_commit(),
                      'init_model': None if init is None else str(init.path),
                      'recorded_bags': getattr(args, 'bag_provenance', None),
@@ -281,6 +285,11 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
                      **info, 'wall_time_s': round(wall, 1)},
     }
     return module, meta, val
+
+
+def fmap_has_force(fmap: FeatureMap) -> bool:
+    """Whether the case's inputs hold a force in body weights (the mass error matters)."""
+    return any(name.startswith('grf_') for name in fmap.value_names)
 
 
 def simulate_default(args, log):
@@ -495,6 +504,10 @@ def parse_args(argv=None):
     p.add_argument('--cohort', default='paper', choices=list(VARIATIONS),
                    help="simulated cohort variation (ankle_sim.cohort): paper (default) or broad, "
                         "the between-subject spread of real adults (docs/simulator.md)")
+    p.add_argument('--mass-error', type=float, default=0.0, metavar='SD',
+                   help='train with force features and targets in body weights of a mass off by '
+                        'exp(N(0, SD^2)) per trial (the online mass before it converges is the '
+                        "cohort's mean); cases with a force input only (default 0)")
     p.add_argument('--test-subjects', type=int, default=4,
                    help='subject mode: also test on N new subjects (cohort seed 1; default 4)')
     p.add_argument('--calibration-subjects', type=int, default=3,
