@@ -191,7 +191,7 @@ def sim_node_class():
     from ankle_estimator import contract as c
     from ankle_estimator.io.messages import trial_rows
     from ankle_estimator.ros.runtime import message_class
-    from ankle_sim.sim_process import serialized_rows
+    from ankle_sim.sim_process import SimulationError, serialized_rows
 
     class SimNode(Node):
         """Publishes the contract from a Simulator; ``done`` turns True after ``duration_s``.
@@ -367,7 +367,7 @@ def sim_node_class():
             while not self.done:
                 try:
                     serialized = self._process.next_chunk()
-                except RuntimeError:
+                except SimulationError:
                     if self.done:         # stop() ended the process
                         return
                     raise
@@ -466,8 +466,8 @@ def sim_node_class():
 
 
 def main(argv=None) -> int:
-    """Console entry point; returns the exit code (0 ok, 1 no subscribers within wait_timeout_s,
-    2 bad arguments or parameters)."""
+    """Console entry point; returns the exit code (0 ok, 1 no subscribers within wait_timeout_s
+    or the simulating process failed, 2 bad arguments or parameters)."""
     args = sys.argv[1:] if argv is None else list(argv)
     ours = args[:args.index('--ros-args')] if '--ros-args' in args else args
     if '-h' in ours or '--help' in ours:
@@ -481,6 +481,7 @@ def main(argv=None) -> int:
     import rclpy
 
     from ankle_estimator.ros.runtime import init_ros, make_executor
+    from ankle_sim.sim_process import SimulationError
 
     sys.setswitchinterval(GIL_SWITCH_S)
     stop = init_ros('sim_node', args, large_dds_buffers=True)
@@ -497,7 +498,7 @@ def main(argv=None) -> int:
         while not (stop or node.done):
             executor.spin_once(timeout_sec=0.1)
         node.stop()
-        if isinstance(node.failure, SubscriberTimeout):
+        if isinstance(node.failure, (SubscriberTimeout, SimulationError)):
             print(f'sim_node: {node.failure}', file=sys.stderr)
             node.destroy_node()
             return 1

@@ -27,6 +27,10 @@ import signal
 import subprocess
 import sys
 
+class SimulationError(RuntimeError):
+    """The simulating process failed or ended before its last chunk (one line)."""
+
+
 ONE_THREAD = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
 
@@ -123,15 +127,15 @@ class SimulatingProcess:
         try:
             kind, value = pickle.load(self._process.stdout)
         except (EOFError, OSError, ValueError, pickle.UnpicklingError):   # ValueError: closed
-            raise RuntimeError('the simulating process ended unexpectedly '
-                               f'(exit code {self._process.poll()})') from None
+            raise SimulationError('the simulating process ended unexpectedly '
+                                  f'(exit code {self._process.poll()})') from None
         if kind == 'error':
-            raise RuntimeError(f'the simulating process failed: {value}')
+            raise SimulationError(f'the simulating process failed: {value}')
         return kind if kind == 'ready' else value
 
     def close(self) -> None:
         """End the child (at once: what it has not sent is not needed) and wait for it; a
-        :meth:`next_chunk` waiting meanwhile raises RuntimeError."""
+        :meth:`next_chunk` waiting meanwhile raises SimulationError."""
         if self._process.poll() is None:
             self._process.terminate()
         try:

@@ -311,6 +311,30 @@ def test_signals_stop_both_cleanly_and_the_bag_is_complete(tmp_path, sig):
 
 
 @pytest.mark.ros
+def test_a_dead_simulating_process_ends_sim_node_with_one_line(tmp_path, ros_domain_id):
+    """sim_node's simulation runs in a child process (ankle_sim.sim_process): if it dies, the
+    node says so in one line and exits 1, no traceback."""
+    log = tmp_path / 'sim.log'
+    with open(log, 'w') as sim_log:
+        sim = subprocess.Popen([BIN / 'sim_node', '--ros-args', '-p', 'rate_hz:=200.0'],
+                               env=ros_env(ros_domain_id), stdout=sim_log, stderr=subprocess.STDOUT)
+        try:
+            wait_for_text(log, 'publishing', sim)
+            children = [int(pid) for task in Path(f'/proc/{sim.pid}/task').iterdir()
+                        for pid in (task / 'children').read_text().split()]
+            assert len(children) == 1, children
+            os.kill(children[0], signal.SIGKILL)
+            assert sim.wait(timeout=20) == 1
+        finally:
+            if sim.poll() is None:
+                sim.kill()
+    errors = [line for line in log.read_text().splitlines() if line.startswith('sim_node:')]
+    assert errors == ['sim_node: the simulating process ended unexpectedly (exit code -9)'], \
+        log.read_text()
+    assert 'Traceback' not in log.read_text()
+
+
+@pytest.mark.ros
 def test_killed_recorder_leaves_a_partial_bag_readable_up_to_the_break(tmp_path):
     from ankle_estimator.io.bags import BagError, BagWarning
     env = ros_env(48)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from ankle_sim.sim_node import make_simulator, read_config
-from ankle_sim.sim_process import SimulatingProcess, chunk_lengths, serialized_rows
+from ankle_sim.sim_process import (SimulatingProcess, SimulationError, chunk_lengths,
+                                  serialized_rows)
 
 START_NS = 1_700_000_000_123_456_789
 
@@ -56,7 +57,7 @@ def test_a_failing_simulation_is_one_line_for_the_node():
     cfg['speed_kmh'] = 99.0                        # past read_config: the simulator refuses it
     process = SimulatingProcess(cfg, 2, 0.2)
     try:
-        with pytest.raises(RuntimeError, match=r"^the simulating process failed: ParameterError: "
+        with pytest.raises(SimulationError, match=r"^the simulating process failed: ParameterError: "
                                                r"parameter 'speed_kmh' = 99.0 is invalid") as err:
             wait_ready(process)
         assert '\n' not in str(err.value)
@@ -78,6 +79,6 @@ def test_it_ignores_sigint_and_close_ends_it():
     finally:
         process.close()
     assert process._process.poll() is not None
-    with pytest.raises(RuntimeError, match='^the simulating process ended unexpectedly'):
+    with pytest.raises(SimulationError, match='^the simulating process ended unexpectedly'):
         while True:
             process.next_chunk()
