@@ -7,7 +7,8 @@ functions score real strides (``bench/cohort_spread.py``) and simulated ones
 (:func:`simulated_strides`), so the two are compared on the same footing.
 
 Signals: ankle angle and knee angle [deg], vertical GRF [body weights]; stance fraction = toe-off
-time / stride time.
+time / stride time; unloading = the time from the vertical GRF's push-off peak (its maximum over
+the second half of the stance) to toe-off / the stance time.
 """
 import numpy as np
 
@@ -33,12 +34,16 @@ def resample_stride(t: np.ndarray, values: np.ndarray, t0: float, t1: float) -> 
 
 
 def stride_record(t, ankle_rad, knee_rad, grf_bw, t0, t1, toe_off) -> dict:
-    """One person's stride: cycle curves (mean removed) and the stance fraction."""
+    """One person's stride: cycle curves (mean removed), the stance fraction and the unloading
+    (NaN where the vertical GRF of the stance's second half is not known)."""
     curves = {'ankle': np.rad2deg(resample_stride(t, ankle_rad, t0, t1)),
               'knee': np.rad2deg(resample_stride(t, knee_rad, t0, t1)),
               'grf': resample_stride(t, grf_bw, t0, t1)}
+    late = (t >= 0.5 * (t0 + toe_off)) & (t < toe_off)
+    known = late.any() and np.isfinite(grf_bw[late]).all()
+    peak = t[late][np.argmax(grf_bw[late])] if known else np.nan
     return {'curves': {k: v - np.nanmean(v) for k, v in curves.items()},
-            'stance': (toe_off - t0) / (t1 - t0)}
+            'stance': (toe_off - t0) / (t1 - t0), 'unloading': (toe_off - peak) / (toe_off - t0)}
 
 
 def simulated_strides(speeds_kmh, seed: int = 500, n_per_speed: int = 8, stride: int = 4,
@@ -78,10 +83,15 @@ def mean_curve(records, signal: str) -> np.ndarray:
 
 
 def summary(records) -> dict:
-    """Spread per signal, stance fraction mean and SD."""
+    """Spread per signal, stance fraction mean and SD, unloading mean and SD (of the strides
+    that know it)."""
     stance = np.array([r['stance'] for r in records])
+    unloading = np.array([r['unloading'] for r in records])
+    unloading = unloading[np.isfinite(unloading)]
     out = {f'spread_{s}': spread(records, s) for s in SIGNALS}
-    out.update(stance_mean=float(stance.mean()), stance_sd=float(stance.std(ddof=1)))
+    out.update(stance_mean=float(stance.mean()), stance_sd=float(stance.std(ddof=1)),
+               unloading_mean=float(unloading.mean()) if len(unloading) else float('nan'),
+               unloading_sd=float(unloading.std(ddof=1)) if len(unloading) > 1 else float('nan'))
     return out
 
 

@@ -7,8 +7,8 @@ held-out cohort seed at the real subjects' speeds, one noise-free stride each. B
 :mod:`ankle_sim.cohort_stats` (cycle curves, mean levels removed): the between-subject spread
 (RMS over the cycle of the across-subject SD) of ankle angle, knee angle [deg] and vertical GRF
 [BW], its ratio simulated / real with a bootstrap 90 % CI over the real subjects (only six:
-the real spread itself is uncertain), the stance fraction and the correlation r of the mean
-curves. Targets (issue 13): ratios >= 0.8, stance within 0.02, r >= 0.9.
+the real spread itself is uncertain), the stance fraction, the unloading (push-off peak to
+toe-off, fraction of the stance) and the correlation r of the mean curves. Targets (issue 13): ratios >= 0.8, stance within 0.02, r >= 0.9.
 
     .venv/bin/python bench/cohort_spread.py [--real ../shared/real-gait] [--bags /tmp/real]
         [--seed 500] [--per-speed 8] [--trial C4]
@@ -103,6 +103,10 @@ def table(real, sim) -> None:
     print(f'| stance fraction (mean ± SD) | {rs["stance_mean"]:.3f} ± {rs["stance_sd"]:.3f} | '
           f'{ss["stance_mean"]:.3f} ± {ss["stance_sd"]:.3f} | '
           f'difference {ss["stance_mean"] - rs["stance_mean"]:+.3f} | |')
+    print(f'| unloading: push-off peak to toe-off [fraction of stance] (mean ± SD) | '
+          f'{rs["unloading_mean"]:.3f} ± {rs["unloading_sd"]:.3f} | '
+          f'{ss["unloading_mean"]:.3f} ± {ss["unloading_sd"]:.3f} | '
+          f'difference {ss["unloading_mean"] - rs["unloading_mean"]:+.3f} | |')
 
 
 if __name__ == '__main__':

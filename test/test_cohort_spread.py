@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REAL = ROOT.parent / 'shared' / 'real-gait'
 REAL_SPREAD = {'ankle': 3.32, 'knee': 4.84, 'grf': 0.074}   # bench/cohort_spread.py, dev set
 REAL_STANCE = 0.648
+REAL_UNLOADING = 0.244    # push-off peak to toe-off, fraction of the stance
 SPEEDS_KMH = (5.2, 4.3, 3.3, 4.1, 3.6, 4.6)                  # the six real C4 speeds
 
 
@@ -48,6 +49,10 @@ def test_broad_stance_and_mean_shapes(strides):
     broad, paper = strides['broad'], strides['paper']
     # measured 0.636 (paper cohort 0.611)
     assert abs(cs.summary(broad)['stance_mean'] - REAL_STANCE) <= 0.02
+    # the unloading after the push-off peak: measured 0.245 on seeds 500 and 501 (paper cohort
+    # 0.214, 0.200)
+    assert abs(cs.summary(broad)['unloading_mean'] - REAL_UNLOADING) <= 0.02
+    assert cs.summary(paper)['unloading_mean'] < REAL_UNLOADING - 0.015
     # the mean curves keep the paper cohort's (literature) shapes; the broad mean is smoother
     # (timing varies more) and its push-off later (longer stance): measured r 0.88-0.92 (ankle),
     # 0.97-0.98 (knee, vGRF) on seeds 500 and 501
@@ -86,3 +91,5 @@ def test_against_the_real_development_strides(tmp_path):
         assert cs.mean_curve_r(real, sim, signal) >= 0.9, signal
     assert abs(ss['stance_mean'] - rs['stance_mean']) <= 0.02
     assert np.isclose(rs['spread_ankle'], REAL_SPREAD['ankle'], atol=0.01)
+    assert np.isclose(rs['unloading_mean'], REAL_UNLOADING, atol=0.001)
+    assert abs(ss['unloading_mean'] - rs['unloading_mean']) <= 0.02
