@@ -1,0 +1,88 @@
+"""The walking vGRF's push-off peak earlier in the simulator: does a model trained so do better on
+real walks? (issue 13; docs/simulator.md, "The unloading").
+
+Fine-tunes the shipped case IV LSTM (``ankle_train --init``, to its early stop) on the default
+training set simulated with ``gait._double_hump``'s push-off peak ``SHIFT`` of the stance earlier
+(0 = a control on today's simulator), then scores it with the shipped one on the imported real
+walks of input case IV, in bench/hybrid_adaptation.py's protocol (second half without the force
+sensor, the simulator's sensor noise; the model for both of the hybrid's signals). The simulator
+itself is not changed: this is an experiment on a patched copy of one function.
+
+    .venv/bin/ankle_import ../shared/real-gait --out /tmp/real
+    .venv/bin/python bench/peak_shift.py 0.04 --out /tmp/peak_0.04 --real-dir /tmp/real
+"""
+import argparse
+import glob
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / 'ankle_estimator' / 'models' / 'lstm_caseIV.safetensors'
+
+
+def shift_push_off_peak(shift: float) -> None:
+    """Patch ankle_sim.gait's walking vGRF: the push-off peak ``shift`` of the stance earlier,
+    everything else as in ``gait._double_hump``."""
+    import ankle_sim.gait as gait
+
+    def double_hump(u, d1, d2, P):
+        c1, c2 = d1 + 0.04, 1.0 - d2 - 0.02 - shift
+        width = np.maximum(1.0 - d1 - d2, 0.2) / 4.4
+
+        def g(x, c, w):
+            return np.exp(-0.5 * ((x - c) / w) ** 2)
+
+        pts = np.stack([c1, 0.5 + 0 * d1, c2], axis=1)
+        wc = width[:, None]
+        M = np.stack([np.ones_like(pts), g(pts, c1[:, None], wc), g(pts, c2[:, None], wc)], axis=2)
+        target = np.stack([P['grf_p1'], P['grf_valley'], P['grf_p2']], axis=1)
+        c0, a1, a2 = np.linalg.solve(M, target[..., None])[..., 0].T
+        return c0 + a1 * g(u, c1, width) + a2 * g(u, c2, width)
+
+    gait._double_hump = double_hump
+
+
+def score(models: dict, real_dir: str) -> None:
+    """Schreiber-like case IV walks: mean LSTM and hybrid F_z in dropout and hybrid angle."""
+    sys.path.insert(0, str(ROOT / 'bench'))
+    from hybrid_adaptation import load_real, score_real
+    from ankle_estimator.core.factory import make_estimator
+    rows = {name: [] for name in models}
+    for path in sorted(p[:-5] for p in glob.glob(os.path.join(real_dir, '*.json'))):
+        trial = load_real(path)
+        if trial['case'] != 'IV':
+            continue
+        for name, model in models.items():
+            _, lstm_fz = score_real(make_estimator('lstm', input_case='IV', model_path=model), trial)
+            theta, fz = score_real(make_estimator('hybrid', input_case='IV', model_path=model), trial)
+            rows[name].append((lstm_fz, fz, theta))
+    print('| model | walks | LSTM F_z in dropout | hybrid F_z in dropout | hybrid θ offset-free |')
+    print('|---|---|---|---|---|')
+    for name, r in rows.items():
+        r = np.array(r)
+        print(f'| {name} | {len(r)} | ' + ' | '.join(f'{np.nanmean(r[:, k]):.2f}' for k in range(3)) + ' |')
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('shift', type=float, help='push-off peak earlier by [fraction of the stance]')
+    p.add_argument('--out', required=True, help='folder for the fine-tuned model')
+    p.add_argument('--real-dir', help='imported real bags (ankle_import) to score on')
+    p.add_argument('--minutes', type=float, default=40.0, help='cap of the fine-tuning [min]')
+    args = p.parse_args()
+    shift_push_off_peak(args.shift)
+    from ankle_estimator.training.train import main as ankle_train
+    code = ankle_train(['--init', str(SHIPPED), '--out', args.out, '--minutes', str(args.minutes),
+                        '--no-progress'])
+    if code or not args.real_dir:
+        return code
+    score({'shipped': str(SHIPPED), f'shift {args.shift:g}': str(Path(args.out) / SHIPPED.name)},
+          args.real_dir)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
