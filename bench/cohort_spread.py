@@ -8,7 +8,8 @@ held-out cohort seed at the real subjects' speeds, one noise-free stride each. B
 (RMS over the cycle of the across-subject SD) of ankle angle, knee angle [deg] and vertical GRF
 [BW], its ratio simulated / real with a bootstrap 90 % CI over the real subjects (only six:
 the real spread itself is uncertain), the stance fraction, the unloading (push-off peak to
-toe-off, fraction of the stance) and the correlation r of the mean curves. Targets (issue 13): ratios >= 0.8, stance within 0.02, r >= 0.9.
+toe-off, fraction of the stance) and the correlation r of the mean curves. Targets (issue 13):
+ratios >= 0.8, stance within 0.02, r >= 0.9.
 
     .venv/bin/python bench/cohort_spread.py [--real ../shared/real-gait] [--bags /tmp/real]
         [--seed 500] [--per-speed 8] [--trial C4]
