@@ -5,11 +5,13 @@ Fine-tunes the shipped case IV LSTM (``ankle_train --init``, to its early stop) 
 training set simulated with ``gait._double_hump``'s push-off peak ``SHIFT`` of the stance earlier
 (0 = a control on today's simulator), then scores it with the shipped one on the imported real
 walks of input case IV, in bench/hybrid_adaptation.py's protocol (second half without the force
-sensor, the simulator's sensor noise; the model for both of the hybrid's signals). The simulator
-itself is not changed: this is an experiment on a patched copy of one function.
+sensor, the simulator's sensor noise; the model for both of the hybrid's signals).
+``--end-to-end`` also fine-tunes the end-to-end F_z model from it on the same simulator
+(``train_e2e``, 8 min cap) and scores the hybrid as the shipped default runs, with two LSTMs.
+The simulator itself is not changed: this is an experiment on a patched copy of one function.
 
     .venv/bin/ankle_import ../shared/real-gait --out /tmp/real
-    .venv/bin/python bench/peak_shift.py 0.04 --out /tmp/peak_0.04 --real-dir /tmp/real
+    .venv/bin/python bench/peak_shift.py 0.04 --out /tmp/peak_0.04 --real-dir /tmp/real [--end-to-end]
 """
 import argparse
 import glob
@@ -46,7 +48,9 @@ def shift_push_off_peak(shift: float) -> None:
 
 
 def score(models: dict, real_dir: str) -> None:
-    """Schreiber-like case IV walks: mean LSTM and hybrid F_z in dropout and hybrid angle."""
+    """Schreiber-like case IV walks: mean LSTM and hybrid F_z in dropout and hybrid angle;
+    ``models``: name -> (LSTM model, the hybrid's F_z model: None = the LSTM's own, or the
+    shipped default's end-to-end one where the LSTM is None)."""
     sys.path.insert(0, str(ROOT / 'bench'))
     from hybrid_adaptation import load_real, score_real
     from ankle_estimator.core.factory import make_estimator
@@ -55,9 +59,11 @@ def score(models: dict, real_dir: str) -> None:
         trial = load_real(path)
         if trial['case'] != 'IV':
             continue
-        for name, model in models.items():
-            _, lstm_fz = score_real(make_estimator('lstm', input_case='IV', model_path=model), trial)
-            theta, fz = score_real(make_estimator('hybrid', input_case='IV', model_path=model), trial)
+        for name, (model, grf_model) in models.items():
+            _, lstm_fz = score_real(make_estimator('lstm', input_case='IV',
+                                                   model_path=model or str(SHIPPED)), trial)
+            theta, fz = score_real(make_estimator('hybrid', input_case='IV', model_path=model,
+                                                  grf_model_path=grf_model), trial)
             rows[name].append((lstm_fz, fz, theta))
     print('| model | walks | LSTM F_z in dropout | hybrid F_z in dropout | hybrid θ offset-free |')
     print('|---|---|---|---|---|')
@@ -72,15 +78,24 @@ def main() -> int:
     p.add_argument('--out', required=True, help='folder for the fine-tuned model')
     p.add_argument('--real-dir', help='imported real bags (ankle_import) to score on')
     p.add_argument('--minutes', type=float, default=40.0, help='cap of the fine-tuning [min]')
+    p.add_argument('--end-to-end', action='store_true',
+                   help='also fine-tune the end-to-end F_z model and score the two-LSTM hybrid')
     args = p.parse_args()
     shift_push_off_peak(args.shift)
     from ankle_estimator.training.train import main as ankle_train
     code = ankle_train(['--init', str(SHIPPED), '--out', args.out, '--minutes', str(args.minutes),
                         '--no-progress'])
+    lstm = str(Path(args.out) / SHIPPED.name)
+    models = {'shipped, one LSTM': (str(SHIPPED), None), f'shift {args.shift:g}, one LSTM': (lstm, None)}
+    if not code and args.end_to_end:
+        from ankle_estimator.training.train_e2e import main as train_e2e
+        e2e = str(Path(args.out) / 'hybrid_e2e_caseIV.safetensors')
+        code = train_e2e(['--base', lstm, '--out', e2e, '--minutes', '8', '--threads', '1'])
+        models.update({'shipped default (two LSTMs)': (None, None),
+                       f'shift {args.shift:g}, two LSTMs': (lstm, e2e)})
     if code or not args.real_dir:
         return code
-    score({'shipped': str(SHIPPED), f'shift {args.shift:g}': str(Path(args.out) / SHIPPED.name)},
-          args.real_dir)
+    score(models, args.real_dir)
     return 0
 
 
