@@ -228,9 +228,15 @@ def _smoothstep3(x):
     return x * x * (3.0 - 2.0 * x)
 
 
+#: The walking vGRF's push-off peak this much earlier than 0.02 of the stance before the unloading
+#: starts [fraction of the stance]: 0 here; bench/peak_shift.py's experiment sets it
+#: (docs/simulator.md, "The unloading").
+PUSH_OFF_PEAK_SHIFT = 0.0
+
+
 def _double_hump(u, d1, d2, P):
     """``c0 + A1 g(u; c1) + A2 g(u; c2)`` (Gaussians) through (c1, p1), (0.5, valley), (c2, p2)."""
-    c1, c2 = d1 + 0.04, 1.0 - d2 - 0.02
+    c1, c2 = d1 + 0.04, 1.0 - d2 - 0.02 - PUSH_OFF_PEAK_SHIFT
     width = np.maximum(1.0 - d1 - d2, 0.2) / 4.4
 
     def g(x, c, w):

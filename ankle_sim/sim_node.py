@@ -1,7 +1,7 @@
 """``sim_node``: the simulated prosthesis, publishing the topic contract at the sensor rate.
 
 Samples come from :class:`ankle_sim.simulate.Simulator` a short chunk at a time; every chunk is
-serialized at once (:func:`ankle_estimator.io.messages.trial_rows`) and its messages are published
+serialized at once (:func:`ankle_sim.sim_process.serialized_rows`) and its messages are published
 as raw CDR bytes, so publishing a sample costs only the publish calls. Sample ``k`` carries the
 header stamp ``t0 + stamp_k`` on the node clock (``t0`` = the node clock when publishing starts,
 ``START_LEAD_S`` after the start is decided; ``stamp_k`` = ``k / rate_hz`` plus the jitter
@@ -189,9 +189,8 @@ def sim_node_class():
     import numpy as np
 
     from ankle_estimator import contract as c
-    from ankle_estimator.io.messages import trial_rows
     from ankle_estimator.ros.runtime import message_class
-    from ankle_sim.sim_process import SimulationError, serialized_rows
+    from ankle_sim.sim_process import SimulationError, chunk_lengths, serialized_rows
 
     class SimNode(Node):
         """Publishes the contract from a Simulator; ``done`` turns True after ``duration_s``.
@@ -206,7 +205,6 @@ def sim_node_class():
                    for name, spec in PARAMS.items()}
             self.cfg = read_config(raw)
             self.sim = make_simulator(self.cfg)
-            trial_rows(make_simulator(self.cfg).chunk(2), 0)   # warm-up: build the serializers
             self.rate = self.cfg['rate_hz']
             duration = self.cfg['duration_s']
             self.total = round(duration * self.rate) if duration > 0 else None
@@ -216,7 +214,7 @@ def sim_node_class():
             self.done = False
             self.k = 0                       # next sample to publish
             self.t0_ns = None
-            self._simulated = 0              # samples simulated so far
+            self._lengths = chunk_lengths(self.rate, CHUNK_S, self.total)   # of the chunks to come
             self._chunk_start = self._chunk_end = 0   # samples of the current chunk
             self._queue = []                 # the current chunk: [(publish, position, rows)]
             self._chunks = None              # serialized chunks from the receiving thread
@@ -225,6 +223,8 @@ def sim_node_class():
             if publish_thread and not self.get_parameter('use_sim_time').value:
                 from ankle_sim.sim_process import SimulatingProcess
                 self._process = SimulatingProcess(self.cfg, CHUNKS_AHEAD, CHUNK_S, self.total)
+            else:                            # serialized here: build the serializers now
+                serialized_rows(make_simulator(self.cfg).chunk(2), 0, True)
             self._deadline0 = None           # monotonic deadline of sample 0 [ns] (threads)
             self._lateness = [0] * 1001      # IMU publish after its deadline, LATENESS_BIN_NS bins
             self.on_time = 0                 # IMU samples published within ON_TIME_NS
@@ -317,12 +317,9 @@ def sim_node_class():
                 thread.start()
 
         def _simulate(self):
-            """The next chunk of samples (CHUNK_S long, cut at the end of duration_s)."""
-            n = max(1, round(CHUNK_S * self.rate))
-            if self.total is not None:
-                n = min(n, self.total - self._simulated)
-            self._simulated += n
-            return self.sim.chunk(n)
+            """The next chunk of samples (CHUNK_S long, cut at the end of duration_s; none after
+            it)."""
+            return self.sim.chunk(next(self._lengths, 0))
 
         def _serialize(self, chunk) -> tuple:
             """``chunk`` (stamped from t0) ready to publish (:meth:`_publishable`)."""

@@ -8,7 +8,7 @@ walks of input case IV, in bench/hybrid_adaptation.py's protocol (second half wi
 sensor, the simulator's sensor noise; the model for both of the hybrid's signals).
 ``--end-to-end`` also fine-tunes the end-to-end F_z model from it on the same simulator
 (``train_e2e``, 8 min cap) and scores the hybrid as the shipped default runs, with two LSTMs.
-The simulator itself is not changed: this is an experiment on a patched copy of one function.
+The simulator's default is not changed: the shift is set in this process only.
 
     .venv/bin/ankle_import ../shared/real-gait --out /tmp/real
     .venv/bin/python bench/peak_shift.py 0.04 --out /tmp/peak_0.04 --real-dir /tmp/real [--end-to-end]
@@ -26,25 +26,10 @@ SHIPPED = ROOT / 'ankle_estimator' / 'models' / 'lstm_caseIV.safetensors'
 
 
 def shift_push_off_peak(shift: float) -> None:
-    """Patch ankle_sim.gait's walking vGRF: the push-off peak ``shift`` of the stance earlier,
-    everything else as in ``gait._double_hump``."""
+    """The walking vGRF's push-off peak ``shift`` of the stance earlier in this process's
+    simulator (``ankle_sim.gait.PUSH_OFF_PEAK_SHIFT``)."""
     import ankle_sim.gait as gait
-
-    def double_hump(u, d1, d2, P):
-        c1, c2 = d1 + 0.04, 1.0 - d2 - 0.02 - shift
-        width = np.maximum(1.0 - d1 - d2, 0.2) / 4.4
-
-        def g(x, c, w):
-            return np.exp(-0.5 * ((x - c) / w) ** 2)
-
-        pts = np.stack([c1, 0.5 + 0 * d1, c2], axis=1)
-        wc = width[:, None]
-        M = np.stack([np.ones_like(pts), g(pts, c1[:, None], wc), g(pts, c2[:, None], wc)], axis=2)
-        target = np.stack([P['grf_p1'], P['grf_valley'], P['grf_p2']], axis=1)
-        c0, a1, a2 = np.linalg.solve(M, target[..., None])[..., 0].T
-        return c0 + a1 * g(u, c1, width) + a2 * g(u, c2, width)
-
-    gait._double_hump = double_hump
+    gait.PUSH_OFF_PEAK_SHIFT = shift
 
 
 def score(models: dict, real_dir: str) -> None:
