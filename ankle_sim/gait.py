@@ -229,14 +229,17 @@ def _smoothstep3(x):
 
 
 #: The walking vGRF's push-off peak this much earlier than 0.02 of the stance before the unloading
-#: starts [fraction of the stance]: 0 here; bench/peak_shift.py's experiment sets it
-#: (docs/simulator.md, "The unloading").
-PUSH_OFF_PEAK_SHIFT = 0.0
+#: starts, per cohort variation [fraction of the stance], so that each cohort's push-off peak to
+#: toe-off is real adults' (0.244 of the stance, bench/cohort_spread.py): the paper cohort's with
+#: 0.04 (0.254; 0.214 with 0), the broad cohort's through its longer stance alone (0.245). 0 for
+#: both was the shape before issue 13 (docs/simulator.md, "The unloading").
+PUSH_OFF_PEAK_SHIFT = {'paper': 0.04, 'broad': 0.0}
 
 
 def _double_hump(u, d1, d2, P):
-    """``c0 + A1 g(u; c1) + A2 g(u; c2)`` (Gaussians) through (c1, p1), (0.5, valley), (c2, p2)."""
-    c1, c2 = d1 + 0.04, 1.0 - d2 - 0.02 - PUSH_OFF_PEAK_SHIFT
+    """``c0 + A1 g(u; c1) + A2 g(u; c2)`` (Gaussians) through (c1, p1), (0.5, valley), (c2, p2);
+    ``P['peak_shift']``: the push-off peak's (:data:`PUSH_OFF_PEAK_SHIFT`)."""
+    c1, c2 = d1 + 0.04, 1.0 - d2 - 0.02 - P['peak_shift']
     width = np.maximum(1.0 - d1 - d2, 0.2) / 4.4
 
     def g(x, c, w):

@@ -129,6 +129,7 @@ class Simulator:
             P['grf_p1'] *= sub.grf_peak1_scale * rng.normal(1, 0.03, n)
             P['grf_p2'] *= sub.grf_peak2_scale * rng.normal(1, 0.03, n)
             P['grf_valley'] *= rng.normal(1, 0.02, n)
+            P['peak_shift'] = np.full(n, gait.PUSH_OFF_PEAK_SHIFT[sub.variation])
         P['shear'] *= sub.shear_scale * rng.normal(1, 0.06, n)
         P['impact'] = sub.impact_scale * 0.5 * rng.normal(1, 0.1, n)
         P['heel'] = np.full(n, sub.heel_offset_m)

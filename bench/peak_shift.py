@@ -1,17 +1,20 @@
 """The walking vGRF's push-off peak earlier in the simulator: does a model trained so do better on
 real walks? (issue 13; docs/simulator.md, "The unloading").
 
-Fine-tunes the shipped case IV LSTM (``ankle_train --init``, to its early stop) on the default
-training set simulated with ``gait._double_hump``'s push-off peak ``SHIFT`` of the stance earlier
-(0 = a control on today's simulator), then scores it with the shipped one on the imported real
+Fine-tunes a case IV LSTM (``--init``, default the shipped one; ``ankle_train --init``, to its
+early stop) on the default training set simulated with the paper cohort's push-off peak ``SHIFT``
+of the stance earlier than the shape before issue 13 (``gait.PUSH_OFF_PEAK_SHIFT['paper']``: 0 is
+that shape, 0.04 today's default), then scores it with the start model on the imported real
 walks of input case IV, in bench/hybrid_adaptation.py's protocol (second half without the force
 sensor, the simulator's sensor noise; the model for both of the hybrid's signals).
 ``--end-to-end`` also fine-tunes the end-to-end F_z model from it on the same simulator
 (``train_e2e``, 8 min cap) and scores the hybrid as the shipped default runs, with two LSTMs.
-The simulator's default is not changed: the shift is set in this process only.
+The shift is set in this process only. docs/simulator.md's table started from the model shipped
+before the change (``git show 9a1a861:ankle_estimator/models/lstm_caseIV.safetensors``, and its
+``.json``; 0.04 with ``--end-to-end`` from it made today's shipped case IV models).
 
     .venv/bin/ankle_import ../shared/real-gait --out /tmp/real
-    .venv/bin/python bench/peak_shift.py 0.04 --out /tmp/peak_0.04 --real-dir /tmp/real [--end-to-end]
+    .venv/bin/python bench/peak_shift.py 0.04 --out /tmp/peak_0.04 --real-dir /tmp/real [--end-to-end] [--init MODEL]
 """
 import argparse
 import glob
@@ -26,10 +29,10 @@ SHIPPED = ROOT / 'ankle_estimator' / 'models' / 'lstm_caseIV.safetensors'
 
 
 def shift_push_off_peak(shift: float) -> None:
-    """The walking vGRF's push-off peak ``shift`` of the stance earlier in this process's
-    simulator (``ankle_sim.gait.PUSH_OFF_PEAK_SHIFT``)."""
+    """The paper cohort's walking vGRF push-off peak ``shift`` of the stance earlier than before
+    issue 13 in this process's simulator (``ankle_sim.gait.PUSH_OFF_PEAK_SHIFT``)."""
     import ankle_sim.gait as gait
-    gait.PUSH_OFF_PEAK_SHIFT = shift
+    gait.PUSH_OFF_PEAK_SHIFT['paper'] = shift
 
 
 def score(models: dict, real_dir: str) -> None:
@@ -63,15 +66,16 @@ def main() -> int:
     p.add_argument('--out', required=True, help='folder for the fine-tuned model')
     p.add_argument('--real-dir', help='imported real bags (ankle_import) to score on')
     p.add_argument('--minutes', type=float, default=40.0, help='cap of the fine-tuning [min]')
+    p.add_argument('--init', default=str(SHIPPED), help='case IV LSTM to start from (default: the shipped one)')
     p.add_argument('--end-to-end', action='store_true',
                    help='also fine-tune the end-to-end F_z model and score the two-LSTM hybrid')
     args = p.parse_args()
     shift_push_off_peak(args.shift)
     from ankle_estimator.training.train import main as ankle_train
-    code = ankle_train(['--init', str(SHIPPED), '--out', args.out, '--minutes', str(args.minutes),
+    code = ankle_train(['--init', args.init, '--out', args.out, '--minutes', str(args.minutes),
                         '--no-progress'])
     lstm = str(Path(args.out) / SHIPPED.name)
-    models = {'shipped, one LSTM': (str(SHIPPED), None), f'shift {args.shift:g}, one LSTM': (lstm, None)}
+    models = {'start model, one LSTM': (args.init, None), f'shift {args.shift:g}, one LSTM': (lstm, None)}
     if not code and args.end_to_end:
         from ankle_estimator.training.train_e2e import main as train_e2e
         e2e = str(Path(args.out) / 'hybrid_e2e_caseIV.safetensors')

@@ -49,10 +49,11 @@ def test_broad_stance_and_mean_shapes(strides):
     broad, paper = strides['broad'], strides['paper']
     # measured 0.636 (paper cohort 0.611)
     assert abs(cs.summary(broad)['stance_mean'] - REAL_STANCE) <= 0.02
-    # the unloading after the push-off peak: measured 0.245 on seeds 500 and 501 (paper cohort
-    # 0.214, 0.200)
-    assert abs(cs.summary(broad)['unloading_mean'] - REAL_UNLOADING) <= 0.02
-    assert cs.summary(paper)['unloading_mean'] < REAL_UNLOADING - 0.015
+    # the unloading after the push-off peak: measured 0.244-0.245 on seeds 500-502; the paper
+    # cohort's, its push-off peak earlier by gait.PUSH_OFF_PEAK_SHIFT, 0.254 / 0.240 / 0.243
+    # (0.214 / 0.200 on seeds 500 / 501 without it)
+    for cohort in (broad, paper):
+        assert abs(cs.summary(cohort)['unloading_mean'] - REAL_UNLOADING) <= 0.02
     # the mean curves keep the paper cohort's (literature) shapes; the broad mean is smoother
     # (timing varies more) and its push-off later (longer stance): measured r 0.88-0.92 (ankle),
     # 0.97-0.98 (knee, vGRF) on seeds 500 and 501
@@ -93,3 +94,13 @@ def test_against_the_real_development_strides(tmp_path):
     assert np.isclose(rs['spread_ankle'], REAL_SPREAD['ankle'], atol=0.01)
     assert np.isclose(rs['unloading_mean'], REAL_UNLOADING, atol=0.001)
     assert abs(ss['unloading_mean'] - rs['unloading_mean']) <= 0.02
+
+
+def test_the_paper_cohorts_push_off_peak_moves_the_unloading(monkeypatch):
+    """Without gait.PUSH_OFF_PEAK_SHIFT the paper cohort's unloading is short of the real adults'
+    (the shape before issue 13: 0.200 on seed 501); with it, near theirs."""
+    import ankle_sim.gait as gait
+    with_shift = cs.summary(cs.simulated_strides(SPEEDS_KMH, seed=501, n_per_speed=6))['unloading_mean']
+    monkeypatch.setitem(gait.PUSH_OFF_PEAK_SHIFT, 'paper', 0.0)
+    without = cs.summary(cs.simulated_strides(SPEEDS_KMH, seed=501, n_per_speed=6))['unloading_mean']
+    assert without < REAL_UNLOADING - 0.03 and abs(with_shift - REAL_UNLOADING) <= 0.02
