@@ -2,7 +2,7 @@
 no options: make_estimator('hybrid'), native backend, the shipped models (the case IV LSTM for
 the angle, the end-to-end model for F_z in dropouts), new user and calibrated, on subjects of
 the suite's own cohort (conftest.SUITE_COHORT_SEED: no model was trained, tuned or published on
-them), with the protocol of the published test set (docs/results.md): 15 s walks and runs at
+them; measured with the models fine-tuned for issue 13's push-off peak, 2026-12-18), with the protocol of the published test set (docs/results.md): 15 s walks and runs at
 200 Hz with two random 1 s force-sensor dropouts, a 40 s calibration walk at 3 km/h. Each test
 checks a published claim; bounds are ~1.3x the measured values (in comments)."""
 import numpy as np
@@ -81,38 +81,38 @@ def test_new_user_accuracy(scores):
     """README headline rows for a new user (F_z over walking and running, the angle over
     walking)."""
     assert mean(scores, 'hybrid', 'fz_sensor') < 0.46                         # measured 0.351
-    assert mean(scores, 'hybrid', 'fz_dropout') < 3.3                         # measured 2.558
-    assert mean(scores, 'hybrid', 'theta_offset_free', ('walk',)) < 1.45      # measured 1.103
-    assert mean(scores, 'hybrid', 'theta', ('walk',)) < 9.0                   # measured 6.943
+    assert mean(scores, 'hybrid', 'fz_dropout') < 3.3                         # measured 2.443
+    assert mean(scores, 'hybrid', 'theta_offset_free', ('walk',)) < 1.45      # measured 1.214
+    assert mean(scores, 'hybrid', 'theta', ('walk',)) < 9.0                   # measured 7.157
 
 
 def test_f_z_intervals_cover_about_95_percent(scores):
     """docs/results.md: the hybrid's F_z interval coverage is near its nominal 95 %."""
     for name in ('hybrid', 'calibrated'):
-        assert 0.90 <= mean(scores, name, 'fz_cover') <= 0.98     # measured 0.955, 0.954
+        assert 0.90 <= mean(scores, name, 'fz_cover') <= 0.98     # measured 0.954, 0.953
 
 
 def test_the_hybrid_beats_the_ukf_and_the_lstm(scores):
     """Inside dropouts far better than the UKF, better than the LSTM alone; offset-free, a
     better angle than both at every walking speed."""
-    assert mean(scores, 'hybrid', 'fz_dropout') < 0.1 * mean(scores, 'ukf', 'fz_dropout')   # 0.073
-    assert mean(scores, 'hybrid', 'fz_dropout') < mean(scores, 'lstm', 'fz_dropout')   # 2.56, 2.69
+    assert mean(scores, 'hybrid', 'fz_dropout') < 0.1 * mean(scores, 'ukf', 'fz_dropout')   # 0.069
+    assert mean(scores, 'hybrid', 'fz_dropout') < mean(scores, 'lstm', 'fz_dropout')   # 2.44, 2.62
     hybrid, ukf, lstm = (by_speed(scores, name, 'theta_offset_free') for name in ('hybrid', 'ukf', 'lstm'))
     for trial in TRIALS:
         assert hybrid[trial] < ukf[trial] and hybrid[trial] < lstm[trial], trial
-        # measured (walk 2, 4, 6 km/h, run): 1.59 / 0.88 / 0.84 / 0.95 against the UKF's
-        # 1.94 / 1.54 / 1.33 / 1.60 and the LSTM's 2.84 / 2.10 / 2.09 / 2.02 %
+        # measured (walk 2, 4, 6 km/h, run): 1.84 / 0.95 / 0.86 / 0.96 against the UKF's
+        # 1.94 / 1.54 / 1.33 / 1.60 and the LSTM's 3.23 / 2.11 / 2.10 / 2.72 %
 
 
 def test_the_end_to_end_f_z_model_is_better_in_running_dropouts(scores):
     """docs/end_to_end.md: the end-to-end model's F_z beats the two-stage LSTM's inside dropouts.
-    Running: measured 2.10 against 2.35 % (0.89)."""
+    Running: measured 1.81 against 2.29 % (0.79)."""
     two, one = (by_speed(scores, name, 'fz_dropout')[('run', 9.0)] for name in ('hybrid', 'single'))
     assert two < 0.95 * one
 
 
-@pytest.mark.xfail(strict=True, reason='measured on these walks: 2.71 % with the end-to-end F_z '
-                   'model against 2.51 % with one LSTM (2 km/h: 3.30 against 2.47 %); the '
+@pytest.mark.xfail(strict=True, reason='measured on these walks: 2.65 % with the end-to-end F_z '
+                   'model against 2.30 % with one LSTM (2 km/h: 3.56 against 2.28 %); the '
                    'published advantage does not carry to these subjects walking')
 def test_the_end_to_end_f_z_model_is_better_in_walking_dropouts(scores):
     two, one = (mean(scores, name, 'fz_dropout', ('walk',)) for name in ('hybrid', 'single'))
@@ -123,8 +123,8 @@ def test_calibration_reduces_the_angle_error_and_its_intervals_cover_95_percent(
     """README: calibrated on a 40 s walk, the angle error falls from a new user's offset to about
     2 %; docs/results.md: the calibrated angle's interval coverage is near 95 %."""
     calibrated, new_user = (mean(scores, name, 'theta', ('walk',)) for name in ('calibrated', 'hybrid'))
-    assert calibrated < 0.37 * new_user          # measured 0.28 (1.95 against 6.94 %)
-    assert calibrated < 2.5                      # measured 1.95
-    assert 0.90 <= mean(scores, 'calibrated', 'theta_cover', ('walk',)) <= 0.98   # measured 0.940
+    assert calibrated < 0.37 * new_user          # measured 0.26 (1.89 against 7.16 %)
+    assert calibrated < 2.5                      # measured 1.89
+    assert 0.90 <= mean(scores, 'calibrated', 'theta_cover', ('walk',)) <= 0.98   # measured 0.962
     assert mean(scores, 'calibrated', 'theta_offset_free', ('walk',)) < \
-        mean(scores, 'hybrid', 'theta_offset_free', ('walk',)) + 0.05      # 1.04 against 1.10
+        mean(scores, 'hybrid', 'theta_offset_free', ('walk',)) + 0.05      # 1.09 against 1.21

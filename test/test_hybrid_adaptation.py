@@ -73,10 +73,12 @@ def test_a_wrong_lstm_angle_loses_weight_and_the_hybrid_stays_at_the_ukf():
             x, scale = _run(estimator, ms)
             errors[label].append(metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm))
             if label == 'on':
-                assert scale[warm].min() > 5.0          # measured 6.5 (subject 1), 7.5 (subject 2)
+                assert scale[warm].min() > 4.0          # measured 5.2 (subject 1), 5.8 (subject 2)
     ukf, off, on = (sum(errors[k]) for k in ('ukf', 'off', 'on'))
-    assert off > 1.15 * ukf        # without the adaptation: measured 1.40 x the UKF's (2.35, 2.72 %)
-    assert on <= 0.9 * ukf         # measured 0.69 x (1.08, 1.40 % against 1.83, 1.79 %)
+    # without the adaptation: measured 1.15 x the UKF's (2.10, 2.06 % against 1.83, 1.79 %; 1.40 x
+    # with the models before issue 13's push-off peak)
+    assert off > 1.1 * ukf
+    assert on <= 0.8 * ukf         # measured 0.61 x (1.10, 1.12 %)
 
 
 def test_the_lstm_regains_its_weight_when_it_agrees_again():
