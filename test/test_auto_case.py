@@ -172,8 +172,8 @@ def replays(walk, tmp_path_factory):
 def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, replays):
     """Every IMU sample estimated; the case log: imu_grf from the bag's topics, imu_only 0.55 s
     into the outage, imu_grf 0.5 s after the force sensor is back; the F_z error in the second
-    half no worse than the IMU-only model's on the same data (the issue's target; measured 3.36
-    against 3.98 %: the IMU-only path starts from the body mass the force sensor gave)."""
+    half no worse than the IMU-only model's on the same data (the issue's target; measured 3.05
+    against 3.68 %: the IMU-only path starts from the body mass the force sensor gave)."""
     auto = replays['auto']
     assert len(auto['stamp']) == walk.n
     log = auto['case_log']
@@ -191,7 +191,7 @@ def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, 
 
 def test_by_default_a_5_s_outage_stays_in_the_richer_case_and_beats_switching(walk, replays):
     """The default case_switch_s (5 s) leaves a 5 s force-sensor outage to imu_grf's LSTM: no
-    switch, and F_z in the second half at most the switching run's (measured 2.23 vs 3.36 %)."""
+    switch, and F_z in the second half at most the switching run's (measured 1.95 vs 3.05 %)."""
     default = replays['auto_default']
     assert len(default['case_log']) == 1 and 'input case imu_grf' in default['case_log'][0]
     errors = {case: second_half_fz(replays[case], walk) for case in ('auto_default', 'auto')}

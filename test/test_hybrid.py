@@ -54,10 +54,10 @@ def test_hybrid_tracks_an_unseen_subject(walk, hybrid_run):
     assert np.isfinite(x).all() and np.isfinite(sd).all()
     warm = trial.t > 3.0
     drop = ~trial.grf_published
-    assert metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm) < 1.2     # measured 0.93
+    assert metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm) < 1.5     # measured 1.17 (0.93 before 2026-12-18)
     assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & ~drop) < 0.6    # measured 0.46
-    assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) < 3.3     # measured 2.50
-    # the published claim: the F_z interval covers about 95 % (measured 0.952)
+    assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) < 2.4     # measured 1.84 (2.50 before)
+    # the published claim: the F_z interval covers about 95 % (measured 0.957)
     assert 0.90 <= metrics.coverage_95(trial.grf_z_true, x[:, 1], sd[:, 1], warm) <= 0.98
     assert (x[:, 1] >= 0).all()
 
@@ -68,7 +68,9 @@ def test_hybrid_beats_the_ukf_inside_dropouts_and_on_the_angle(walk, hybrid_run)
     ukf, _ = _run(make_estimator('ukf'), ms)
     warm, drop = trial.t > 3.0, ~trial.grf_published
     assert metrics.nrmse_pct(trial.grf_z_true, x[:, 1], warm & drop) < \
-        0.1 * metrics.nrmse_pct(trial.grf_z_true, ukf[:, 1], warm & drop)    # measured 0.064
+        0.1 * metrics.nrmse_pct(trial.grf_z_true, ukf[:, 1], warm & drop)    # measured 0.047
+    # measured 1.17 against the UKF's 1.20 %: a narrow margin since the models of 2026-12-18
+    # (0.93 with those before; docs/hybrid.md, "How the defaults were chosen")
     assert metrics.offset_free_nrmse_pct(trial.theta, x[:, 0], warm) < \
         metrics.offset_free_nrmse_pct(trial.theta, ukf[:, 0], warm)
 
@@ -95,7 +97,7 @@ def test_bad_hybrid_parameter_is_one_line_error():
 
 def test_calibration_removes_the_users_offset(tmp_path):
     """Subject 1 of the suite's cohort: a new user's angle error is mostly a constant offset
-    (measured 6.34 %); calibrated on a 50 s walk at 3 km/h, replayed at 4.5 km/h, it is 1.83 %.
+    (measured 6.46 %); calibrated on a 50 s walk at 3 km/h, replayed at 4.5 km/h, it is 1.73 %.
     (Its interval coverage, a claim over subjects, is tested in test_deployed_default.py.)"""
     cal_trial, cal_ms = _walk(index=1, speed=3.0, duration=50.0, seed=11, dropouts=())
     make = lambda cal: HybridEstimator(calibration=cal)   # noqa: E731
@@ -109,8 +111,8 @@ def test_calibration_removes_the_users_offset(tmp_path):
     raw, _ = _run(HybridEstimator(), ms)
     x, _ = _run(make_estimator('hybrid', calibration=str(path), backend='python'), ms)
     calibrated, new_user = (metrics.nrmse_pct(trial.theta, v[:, 0], warm) for v in (x, raw))
-    assert calibrated < 0.4 * new_user       # measured 0.29 (1.83 against 6.34 %)
-    assert calibrated < 2.4                  # measured 1.83
+    assert calibrated < 0.35 * new_user      # measured 0.27 (1.73 against 6.46 %)
+    assert calibrated < 2.25                 # measured 1.73
 
 
 def test_calibration_file_errors_name_the_file(tmp_path):
@@ -230,7 +232,7 @@ def test_in_dropouts_the_f_z_process_noise_is_raised(walk, backend):
         est = make_estimator('hybrid', backend=backend, q_grf_dropout_scale=scale)
         var[scale] = np.array([est.step(m).covariance[2, 2] for m in ms])
     ratio = var[10.0] / var[1.0]
-    assert ratio[drop].min() > 1.004                   # measured 1.0052
+    assert ratio[drop].min() > 1.004                   # measured 1.0050
     np.testing.assert_array_equal(var[10.0][~drop & (trial.t < 8.0)], var[1.0][~drop & (trial.t < 8.0)])
 
 
@@ -296,8 +298,8 @@ def test_the_lstm_variance_floors_bound_its_weight(walk, backend):
     every = np.ones(len(ms), bool)
     angle = rms_from_weightless('floors', 0, every) / rms_from_weightless('default', 0, every)
     grf = rms_from_weightless('floors', 1, drop) / rms_from_weightless('default', 1, drop)
-    assert angle < 0.013            # measured 0.0095 (6.5e-5 rad against 6.8e-3 rad), both backends
-    assert grf < 0.15               # measured 0.116 (31 N against 266 N)
+    assert angle < 0.015            # measured 0.0116 (0.0095 before 2026-12-18), both backends
+    assert grf < 0.15               # measured 0.117
 
 
 def test_an_lstm_claiming_no_variance_is_weighed_at_the_floor(walk):

@@ -87,9 +87,9 @@ def test_the_lstm_regains_its_weight_when_it_agrees_again():
     _, scale = _run(_swing_scaled(HybridEstimator(), 4.0, 9.0), ms)
     assert scale[(t > 2.0) & (t < 4.0)].max() == 1.0     # a right LSTM keeps its full weight
     first = t[np.argmax((scale > 2.0) & (t > 4.0))]
-    assert 4.0 < first < 5.0                             # measured 4.33 s: within a stride (~1.1 s)
-    assert scale[(t > 5.5) & (t < 9.0)].min() > 6.0      # measured 8.3
-    assert scale[t > 14.0].max() < 1.5                   # measured 1.01, 5 s after it is right again
+    assert 4.0 < first < 5.0                             # measured 4.34 s: within a stride (~1.1 s)
+    assert scale[(t > 5.5) & (t < 9.0)].min() > 5.0      # measured 6.3 (8.3 before 2026-12-18)
+    assert scale[t > 14.0].max() < 1.5                   # measured 1.00, 5 s after it is right again
 
 
 @pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])
@@ -104,9 +104,9 @@ def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subj
                              ('off', make_estimator('hybrid', **OFF)), ('on', make_estimator('hybrid'))):
         x, _ = _run(estimator, ms)
         err[label] = metrics.nrmse_pct(trial.grf_z_true, x[:, 1], drop)
-    assert err['off'] > 0.85 * err['lstm']       # measured 0.94 (17.8 vs 19.0 %), 0.94 (15.4 vs 16.3 %)
-    assert err['on'] <= 0.80 * err['lstm']       # measured 0.62 (11.8 %), 0.57 (9.3 %)
-    assert err['on'] <= 0.36 * err['ukf']        # measured 0.28 (UKF 42.5 %), 0.25 (36.6 %)
+    assert err['off'] > 0.85 * err['lstm']       # measured 0.95 (17.6 vs 18.5 %), 0.96 (15.6 vs 16.3 %)
+    assert err['on'] <= 0.80 * err['lstm']       # measured 0.63 (11.6 %), 0.60 (9.8 %)
+    assert err['on'] <= 0.36 * err['ukf']        # measured 0.27 (UKF 42.4 %), 0.26 (37.0 %)
 
 
 def _exaggerated_walk():
@@ -128,7 +128,7 @@ def test_native_equals_python_with_the_adaptation_at_work():
         reference.step(m)
         scales.append(reference.adaptation['theta_r_scale'])
         gains.append(reference.adaptation['grf_gain'])
-    assert max(scales) > 8.0 and max(abs(g - 1.0) for g in gains) > 0.1      # measured 11.5, 0.187
+    assert max(scales) > 8.0 and max(abs(g - 1.0) for g in gains) > 0.1      # measured 14.7, 0.173
     run_both(*hybrid_pair(), ms)
     run_both(*hybrid_pair(), everything(ms))
     native = make_estimator('hybrid')

@@ -346,9 +346,9 @@ def test_lstm_estimator_on_a_simulated_walk_of_a_new_subject():
     fz_err = out[:, 2] - trial.grf_z_true
     drop = ~trial.grf_published
     span_theta, span_fz = np.ptp(trial.theta), np.ptp(trial.grf_z_true)
-    assert np.std(theta_err) / span_theta < 0.026                      # offset-free; measured 0.0201
-    assert np.sqrt(np.mean(fz_err[late] ** 2)) / span_fz < 0.020       # measured 0.0154
-    assert np.sqrt(np.mean(fz_err[drop] ** 2)) / span_fz < 0.022       # measured 0.0169
+    assert np.std(theta_err) / span_theta < 0.024                      # offset-free; measured 0.0185
+    assert np.sqrt(np.mean(fz_err[late] ** 2)) / span_fz < 0.020       # measured 0.0145
+    assert np.sqrt(np.mean(fz_err[drop] ** 2)) / span_fz < 0.022       # measured 0.0166
     assert 0.90 <= metrics.coverage_95(trial.grf_z_true, out[:, 2], sd_fz, late) <= 0.98   # 0.958
     assert est.body_mass_kg == pytest.approx(subject.mass_kg, rel=0.005)   # measured 0.1 %
 

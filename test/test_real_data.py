@@ -43,14 +43,14 @@ def _per_trial(scores, dataset, metric):
     return by
 
 
-# (dataset, estimator, metric): measured mean [%] (bench/real_data.py, table (a))
+# (dataset, estimator, metric): measured mean [%] (bench/real_data.py, table (a), 2026-12-18)
 MEASURED = {
-    ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.97,
+    ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.89,
     ('schreiber2019', 'ukf', 'ankle_nrmse_offset_free'): 2.97,
-    ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 8.44,
-    ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.75,
+    ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 7.30,
+    ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.68,
     ('hamner2013', 'ukf', 'ankle_nrmse_offset_free'): 3.07,
-    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 6.58,
+    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 6.16,
 }
 
 

@@ -440,8 +440,8 @@ def test_hybrid_replay_one_estimate_per_sample_no_nan(trial, own_bag, tmp_path):
 @needs_model
 def test_calibration_walk_is_used(tmp_path):
     """--calibration with a walk of the same user (with truth) removes the user's angle offset:
-    the replayed walk's angle error falls (a subject of the suite's own cohort: measured 7.32
-    -> 2.68 %, 0.37); only the calibration walk's truth is read."""
+    the replayed walk's angle error falls (a subject of the suite's own cohort: measured 7.54
+    -> 2.52 %, 0.33); only the calibration walk's truth is read."""
     from ankle_estimator.core.metrics import nrmse_pct
     from conftest import SUITE_COHORT_SEED
     person = get_subject(1, seed=SUITE_COHORT_SEED)
