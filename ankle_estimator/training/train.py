@@ -236,7 +236,8 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
         fmap = FeatureMap(case)
         feat_norm, out_norm = ds.fit_normalization([trials[i] for i in train_idx], fmap)
         fmap.normalization = feat_norm
-    sd = getattr(args, 'mass_error', 0.0) if fmap_has_force(fmap) else 0.0
+    # the mass error only matters where a force, in body weights, is an input
+    sd = getattr(args, 'mass_error', 0.0) if 'grf' in fmap.groups else 0.0
     train = ds.SequenceData([trials[i] for i in train_idx], fmap, out_norm,
                             ds.mass_factors(len(train_idx), sd, args.seed + 1))
     val = ds.SequenceData([trials[i] for i in val_idx], fmap, out_norm,
@@ -285,11 +286,6 @@ def fit_case(trials, train_idx, val_idx, case, args, log, calibration_trials=())
                      **info, 'wall_time_s': round(wall, 1)},
     }
     return module, meta, val
-
-
-def fmap_has_force(fmap: FeatureMap) -> bool:
-    """Whether the case's inputs hold a force in body weights (the mass error matters)."""
-    return any(name.startswith('grf_') for name in fmap.value_names)
 
 
 def simulate_default(args, log):
