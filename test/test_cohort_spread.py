@@ -96,11 +96,11 @@ def test_against_the_real_development_strides(tmp_path):
     assert abs(ss['unloading_mean'] - rs['unloading_mean']) <= 0.02
 
 
-def test_the_paper_cohorts_push_off_peak_moves_the_unloading(monkeypatch):
+def test_the_paper_cohorts_push_off_peak_moves_the_unloading(strides, monkeypatch):
     """Without gait.PUSH_OFF_PEAK_SHIFT the paper cohort's unloading is short of the real adults'
     (the shape before issue 13: 0.200 on seed 501); with it, near theirs."""
     import ankle_sim.gait as gait
-    with_shift = cs.summary(cs.simulated_strides(SPEEDS_KMH, seed=501, n_per_speed=6))['unloading_mean']
+    with_shift = cs.summary(strides['paper'])['unloading_mean']
     monkeypatch.setitem(gait.PUSH_OFF_PEAK_SHIFT, 'paper', 0.0)
     without = cs.summary(cs.simulated_strides(SPEEDS_KMH, seed=501, n_per_speed=6))['unloading_mean']
     assert without < REAL_UNLOADING - 0.03 and abs(with_shift - REAL_UNLOADING) <= 0.02
