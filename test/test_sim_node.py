@@ -77,6 +77,22 @@ def wait_for_text(path: Path, text: str, proc, timeout=20.0):
     raise AssertionError(f'no {text!r} within {timeout} s: {path.read_text()}')
 
 
+def child_pids(pid: int) -> list[int]:
+    """The processes whose parent is `pid`, from each process's /proc stat (its 4th field).
+
+    Reading /proc/PID/task/*/children instead races with the node's threads: a DDS thread that
+    ends between the listing and the read leaves a missing file (CI, 2026-12-18)."""
+    children = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue  # the process ended while we looked
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
 # --- without a ROS graph --------------------------------------------------------------------------
 def test_help_needs_no_ros_graph():
     for exe in ('sim_node', 'ankle_record'):
@@ -320,8 +336,7 @@ def test_a_dead_simulating_process_ends_sim_node_with_one_line(tmp_path, ros_dom
                                env=ros_env(ros_domain_id), stdout=sim_log, stderr=subprocess.STDOUT)
         try:
             wait_for_text(log, 'publishing', sim)
-            children = [int(pid) for task in Path(f'/proc/{sim.pid}/task').iterdir()
-                        for pid in (task / 'children').read_text().split()]
+            children = child_pids(sim.pid)
             assert len(children) == 1, children
             os.kill(children[0], signal.SIGKILL)
             assert sim.wait(timeout=20) == 1
