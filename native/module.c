@@ -342,7 +342,8 @@ static int parse_hybrid(PyObject *spec, Hybrid *h)
     }
     if (parse_lstm(spec, &h->lstm) < 0 || read_fields(spec, HYBRID_DOUBLES, COUNT(HYBRID_DOUBLES), p) < 0
         || spec_doubles(spec, "q_dropout", p->q_dropout, h->filter.p.n) < 0
-        || spec_int(spec, "adaptation", 0, 1, &p->adaptation) < 0)
+        || spec_int(spec, "adaptation", 0, 1, &p->adaptation) < 0
+        || spec_int(spec, "theta_error", 0, h->filter.p.n - 1, &p->theta_error) < 0)
         return -1;
     PyObject *grf = spec_item(spec, "grf_lstm");
     if (grf == NULL)

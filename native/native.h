@@ -224,6 +224,7 @@ typedef struct {
     double theta_corr_time_s, grf_corr_time_s, theta_r_scale, grf_r_scale, theta_offset_rad;
     double min_variance_theta, min_variance_grf_bw;
     double q_dropout[N_MAX];                    /* Q_t scale per state while F_z is missing */
+    int theta_error;                            /* the state index of the LSTM angle's slow error e */
     double nominal_dt, dt_min, dt_max;          /* HybridEstimator._dt */
     int calibrated;
     double cal_scale[2][9];                     /* per grf_missing: outer(s, s) of the variance scales */

@@ -16,7 +16,7 @@ import pytest
 from ankle_estimator.core import metrics
 from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.core.filters.estimators import measurements_from_trial
-from ankle_estimator.core.hybrid import HybridConfig, HybridEstimator
+from ankle_estimator.core.hybrid import THETA_ERROR, HybridConfig, HybridEstimator
 from ankle_sim.cohort import get_subject
 from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
@@ -90,6 +90,32 @@ def test_the_lstm_regains_its_weight_when_it_agrees_again():
     assert 4.0 < first < 5.0                             # measured 4.34 s: within a stride (~1.1 s)
     assert scale[(t > 5.5) & (t < 9.0)].min() > 5.0      # measured 6.3 (8.3 before 2026-12-18)
     assert scale[t > 14.0].max() < 1.5                   # measured 1.00, 5 s after it is right again
+
+
+def test_the_slow_errors_q_is_scaled_as_the_angles_r():
+    """Where the angle check scales the LSTM angle's R (rho > 1), Q of its slow error e gets the
+    same scale (on top of the dropout's scale of F_z); where it does not, Q is the plain one."""
+    trial, ms = _walk(1, 2.0, 8.0, dropouts=((5.0, 6.0),))
+    hybrid = _swing_scaled(HybridEstimator())
+    seen, step_with = [], hybrid.ukf.step_with
+
+    def spy(m, extra=None, q_scale=1.0, **kwargs):
+        seen.append((hybrid.adaptation['theta_r_scale'], m.grf_z is None, np.copy(q_scale)))
+        return step_with(m, extra, q_scale, **kwargs)
+    hybrid.ukf.step_with = spy
+    for m in ms:
+        hybrid.step(m)
+    scaled = 0
+    for scale, missing, q in seen:
+        base = hybrid._q_dropout if missing else np.ones(hybrid.ukf.n)
+        if scale == 1.0:
+            assert np.array_equal(np.broadcast_to(q, base.shape), base)
+            continue
+        scaled += 1
+        expected = base.copy()
+        expected[THETA_ERROR] *= scale
+        np.testing.assert_array_equal(q, expected)
+    assert scaled > 500 and any(missing and s > 1.0 for s, missing, _ in seen)
 
 
 @pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])

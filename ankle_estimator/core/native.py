@@ -190,7 +190,7 @@ def _hybrid_spec(hybrid) -> dict:
     """Everything the C hybrid takes from the Python HybridEstimator ``hybrid`` beyond its UKF:
     its LSTM's spec, the hybrid's tunables, and the spec of the F_z LSTM (``grf_lstm``, None if
     the angle's LSTM serves both)."""
-    from ankle_estimator.core.hybrid import DT_RANGE_S, GRF_FIT_MEAN_BW, NOMINAL_DT_S
+    from ankle_estimator.core.hybrid import DT_RANGE_S, GRF_FIT_MEAN_BW, NOMINAL_DT_S, THETA_ERROR
     cfg, cal = hybrid.cfg, hybrid.calibration
     return {
         **_lstm_spec(hybrid.lstm),
@@ -199,6 +199,7 @@ def _hybrid_spec(hybrid) -> dict:
         'theta_r_scale': cfg.theta_r_scale, 'grf_r_scale': cfg.grf_r_scale,
         'theta_offset_rad': cfg.theta_offset_rad, 'min_variance_theta': cfg.min_variance_theta,
         'min_variance_grf_bw': cfg.min_variance_grf_bw, 'q_dropout': hybrid._q_dropout,
+        'theta_error': THETA_ERROR,
         'nominal_dt': NOMINAL_DT_S, 'dt_min': DT_RANGE_S[0], 'dt_max': DT_RANGE_S[1],
         'adaptation': bool(cfg.noise_adaptation), 'theta_check_time_s': cfg.theta_check_time_s,
         'theta_check_window_s': cfg.theta_check_window_s, 'theta_check_start_s': cfg.theta_check_start_s,
