@@ -45,10 +45,10 @@ def _per_trial(scores, dataset, metric):
 
 # (dataset, estimator, metric): measured mean [%] (bench/real_data.py, table (a), 2026-12-18)
 MEASURED = {
-    ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.89,
+    ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.79,   # 1.89 before Q of e followed the check
     ('schreiber2019', 'ukf', 'ankle_nrmse_offset_free'): 2.97,
     ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 7.30,
-    ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.68,
+    ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.49,      # 2.68 before
     ('hamner2013', 'ukf', 'ankle_nrmse_offset_free'): 3.07,
     ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 6.16,
 }
