@@ -78,7 +78,7 @@ def test_a_wrong_lstm_angle_loses_weight_and_the_hybrid_stays_at_the_ukf():
     # without the adaptation: measured 1.15 x the UKF's (2.10, 2.06 % against 1.83, 1.79 %; 1.40 x
     # with the models before issue 13's push-off peak)
     assert off > 1.1 * ukf
-    assert on <= 0.8 * ukf         # measured 0.61 x (1.10, 1.12 %)
+    assert on <= 0.8 * ukf         # measured 0.58 x (0.90, 1.21 %; 0.61 x before Q of e followed the check)
 
 
 def test_the_lstm_regains_its_weight_when_it_agrees_again():
