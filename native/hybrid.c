@@ -1,7 +1,7 @@
 /* HybridEstimator.step (ankle_estimator/core/hybrid.py): the LSTM step, its angle (always) and F_z
  * (while the force sensor is missing; from the second LSTM if there is one) as pseudo-measurements with variances inflated to one
  * independent look per correlation time, the noise adaptation (the angle check against the
- * gyro scaling the angle's R and the Q of its slow error e; the F_z scale fit against the force sensor while the body mass
+ * gyro scaling the angle's R and, uncalibrated, the Q of its slow error e; the F_z scale fit against the force sensor while the body mass
  * is the prior's), the raised
  * Q_t of F_z in dropouts, the UKF step, and
  * the per-user calibration's covariance scales and angle drift variance. The LSTM scales
@@ -186,7 +186,7 @@ int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output 
     Opt sensors[N_VALIDATED] = {r->gyro, r->acc, r->grf_z, r->torque};
     const double *q_scale = grf_missing ? h->p.q_dropout : NULL;
     double q_buf[N_MAX];
-    if (h->check.scale > 1.0) {         /* the LSTM's slow error e: Q scaled as its R */
+    if (h->check.scale > 1.0 && !h->p.calibrated) {   /* the slow error e: Q scaled as R */
         for (int i = 0; i < h->filter.p.n; i++)
             q_buf[i] = q_scale ? q_scale[i] : 1.0;
         q_buf[h->p.theta_error] *= h->check.scale;

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from ankle_estimator.core import metrics
+from ankle_estimator.core.calibration import Calibration
 from ankle_estimator.core.factory import make_estimator
 from ankle_estimator.core.filters.estimators import measurements_from_trial
 from ankle_estimator.core.hybrid import THETA_ERROR, HybridConfig, HybridEstimator
@@ -116,6 +117,22 @@ def test_the_slow_errors_q_is_scaled_as_the_angles_r():
         expected[THETA_ERROR] *= scale
         np.testing.assert_array_equal(q, expected)
     assert scaled > 500 and any(missing and s > 1.0 for s, missing, _ in seen)
+
+
+def test_after_a_calibration_the_slow_errors_q_stays_as_modelled():
+    """A calibration measured the LSTM's level on this person: the angle check scales R only."""
+    _, ms = _walk(1, 2.0, 6.0, dropouts=())
+    hybrid = _swing_scaled(HybridEstimator(calibration=Calibration(theta_offset_rad=0.02)))
+    seen, step_with = [], hybrid.ukf.step_with
+
+    def spy(m, extra=None, q_scale=1.0, **kwargs):
+        seen.append((hybrid.adaptation['theta_r_scale'], np.copy(q_scale)))
+        return step_with(m, extra, q_scale, **kwargs)
+    hybrid.ukf.step_with = spy
+    for m in ms:
+        hybrid.step(m)
+    assert max(scale for scale, _ in seen) > 4.0
+    assert all(q.ndim == 0 and q == 1.0 for _, q in seen)
 
 
 @pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])

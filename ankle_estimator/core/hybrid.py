@@ -39,7 +39,8 @@ Per IMU sample ``t``:
      stride or two and regains it when it agrees again. Q of its slow error e is scaled by
      the same factor: an LSTM that is rho times worse than modelled at the stride's time
      scale is taken to be so at the slower one too, so that its slow errors go into e rather
-     than into the angle or, summed over the walk, the gyro bias (a drift);
+     than into the angle or, summed over the walk, the gyro bias (a drift). Not after a
+     per-user calibration: it measured the LSTM's level on this person against a reference;
    * F_z: until the body mass estimate has converged, the LSTM's F_z (in body weights) is
      scaled by this person's weight as the force sensor shows it (ratio of windowed means,
      ``grf_fit_window_s``, a prior worth ``grf_fit_prior_s`` of data) instead of the prior's.
@@ -262,7 +263,7 @@ class HybridEstimator:
                 c_grf = cfg.grf_r_scale * max(cfg.grf_corr_time_s / dt, 1.0)
                 extra['lstm_grf'] = (z_grf, c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
         q_scale = self._q_dropout if grf_missing else 1.0
-        if self._theta_r_adapt > 1.0:       # the LSTM's slow error e: Q scaled as its R
+        if self._theta_r_adapt > 1.0 and self.calibration is None:   # the slow error e: Q scaled as R
             q_scale = np.array(np.broadcast_to(q_scale, (self.ukf.n,)), dtype=float)
             q_scale[THETA_ERROR] *= self._theta_r_adapt
         estimate = self.ukf.step_with(m, extra, q_scale)
