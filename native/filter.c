@@ -366,15 +366,22 @@ static int fuse(Filter *f, const Opt in[N_VALIDATED], double stamp, double dt, c
     return OK;
 }
 
+/* ukf.scale_state: q_scale (NULL = 1) of n states with state `index` times `factor`, in buf;
+ * q_scale itself when the factor is 1. */
+const double *scale_state(const double *q_scale, int n, int index, double factor, double *buf)
+{
+    if (factor == 1.0)
+        return q_scale;
+    for (int i = 0; i < n; i++)
+        buf[i] = q_scale ? q_scale[i] : 1.0;
+    buf[index] *= factor;
+    return buf;
+}
+
 /* FilterEstimator._adapted: q_scale (NULL = 1) with the adapted scale on theta_dot, in buf. */
 static const double *adapted(const Filter *f, const double *q_scale, double *buf)
 {
-    if (f->q_theta_dot_scale == 1.0)
-        return q_scale;
-    for (int i = 0; i < f->p.n; i++)
-        buf[i] = q_scale ? q_scale[i] : 1.0;
-    buf[f->p.theta_dot] *= f->q_theta_dot_scale;
-    return buf;
+    return scale_state(q_scale, f->p.n, f->p.theta_dot, f->q_theta_dot_scale, buf);
 }
 
 /* FilterEstimator._adapt_q: covariance matching of the gyro, log s += dt/T (min(nis, 50) - 1),

@@ -186,12 +186,8 @@ int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output 
     Opt sensors[N_VALIDATED] = {r->gyro, r->acc, r->grf_z, r->torque};
     const double *q_scale = grf_missing ? h->p.q_dropout : NULL;
     double q_buf[N_MAX];
-    if (h->check.scale > 1.0 && !h->p.calibrated) {   /* the slow error e: Q scaled as R */
-        for (int i = 0; i < h->filter.p.n; i++)
-            q_buf[i] = q_scale ? q_scale[i] : 1.0;
-        q_buf[h->p.theta_error] *= h->check.scale;
-        q_scale = q_buf;
-    }
+    if (!h->p.calibrated)                       /* the slow error e: Q scaled as R */
+        q_scale = scale_state(q_scale, h->filter.p.n, h->p.theta_error, h->check.scale, q_buf);
     int status = filter_step(&h->filter, stamp, stamp_ok, sensors, extra, n_extra, q_scale, out);
     if (status != OK || !h->p.calibrated)
         return status;

@@ -159,6 +159,7 @@ typedef struct {
 } Filter;
 
 void filter_reset(Filter *f);
+const double *scale_state(const double *q_scale, int n, int index, double factor, double *buf);
 int filter_step(Filter *f, double stamp, int stamp_ok, const Opt sensors[N_VALIDATED],
                 const Extra *extra, int n_extra, const double *q_scale, Output *out);
 

@@ -93,11 +93,9 @@ def test_the_lstm_regains_its_weight_when_it_agrees_again():
     assert scale[t > 14.0].max() < 1.5                   # measured 1.00, 5 s after it is right again
 
 
-def test_the_slow_errors_q_is_scaled_as_the_angles_r():
-    """Where the angle check scales the LSTM angle's R (rho > 1), Q of its slow error e gets the
-    same scale (on top of the dropout's scale of F_z); where it does not, Q is the plain one."""
-    trial, ms = _walk(1, 2.0, 8.0, dropouts=((5.0, 6.0),))
-    hybrid = _swing_scaled(HybridEstimator())
+def _q_scales(hybrid, ms) -> list:
+    """Step ``hybrid`` through ``ms``; per step (the angle's R scale, force sensor missing, the
+    Q scale the hybrid gave its UKF)."""
     seen, step_with = [], hybrid.ukf.step_with
 
     def spy(m, extra=None, q_scale=1.0, **kwargs):
@@ -106,6 +104,15 @@ def test_the_slow_errors_q_is_scaled_as_the_angles_r():
     hybrid.ukf.step_with = spy
     for m in ms:
         hybrid.step(m)
+    return seen
+
+
+def test_the_slow_errors_q_is_scaled_as_the_angles_r():
+    """Where the angle check scales the LSTM angle's R (rho > 1), Q of its slow error e gets the
+    same scale (on top of the dropout's scale of F_z); where it does not, Q is the plain one."""
+    _, ms = _walk(1, 2.0, 8.0, dropouts=((5.0, 6.0),))
+    hybrid = _swing_scaled(HybridEstimator())
+    seen = _q_scales(hybrid, ms)
     scaled = 0
     for scale, missing, q in seen:
         base = hybrid._q_dropout if missing else np.ones(hybrid.ukf.n)
@@ -123,16 +130,9 @@ def test_after_a_calibration_the_slow_errors_q_stays_as_modelled():
     """A calibration measured the LSTM's level on this person: the angle check scales R only."""
     _, ms = _walk(1, 2.0, 6.0, dropouts=())
     hybrid = _swing_scaled(HybridEstimator(calibration=Calibration(theta_offset_rad=0.02)))
-    seen, step_with = [], hybrid.ukf.step_with
-
-    def spy(m, extra=None, q_scale=1.0, **kwargs):
-        seen.append((hybrid.adaptation['theta_r_scale'], np.copy(q_scale)))
-        return step_with(m, extra, q_scale, **kwargs)
-    hybrid.ukf.step_with = spy
-    for m in ms:
-        hybrid.step(m)
-    assert max(scale for scale, _ in seen) > 4.0
-    assert all(q.ndim == 0 and q == 1.0 for _, q in seen)
+    seen = _q_scales(hybrid, ms)
+    assert max(scale for scale, _, _ in seen) > 4.0
+    assert all(q.ndim == 0 and q == 1.0 for _, _, q in seen)
 
 
 @pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])

@@ -62,6 +62,7 @@ import numpy as np
 from ankle_estimator.core.calibration import Calibration
 from ankle_estimator.contract import G
 from ankle_estimator.core.filters.estimators import UnscentedKalmanFilterEstimator
+from ankle_estimator.core.filters.ukf import scale_state
 from ankle_estimator.core.filters.model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, N_STATE, THETA, FilterConfig,
                                                 MarkovState, check_ranges, linear_measurement,
                                                 reject_unknown_fields, widen)
@@ -263,9 +264,8 @@ class HybridEstimator:
                 c_grf = cfg.grf_r_scale * max(cfg.grf_corr_time_s / dt, 1.0)
                 extra['lstm_grf'] = (z_grf, c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
         q_scale = self._q_dropout if grf_missing else 1.0
-        if self._theta_r_adapt > 1.0 and self.calibration is None:   # the slow error e: Q scaled as R
-            q_scale = np.array(np.broadcast_to(q_scale, (self.ukf.n,)), dtype=float)
-            q_scale[THETA_ERROR] *= self._theta_r_adapt
+        if self.calibration is None:                  # the slow error e: Q scaled as R
+            q_scale = scale_state(q_scale, self.ukf.n, THETA_ERROR, self._theta_r_adapt)
         estimate = self.ukf.step_with(m, extra, q_scale)
         if self._cal_scales is not None:
             covariance = estimate.covariance * self._cal_scales[grf_missing]

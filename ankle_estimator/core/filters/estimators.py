@@ -40,7 +40,7 @@ from .ekf import ExtendedKalmanFilter
 from .kf import KalmanFilter
 from .model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, POPULATION_MASS_KG, THETA_DOT, FilterConfig,
                     MarkovState, MeasurementFunction, ProcessModel, ankle_torque, widen)
-from .ukf import NumericalFailure, QScale, make_ukf
+from .ukf import NumericalFailure, QScale, make_ukf, scale_state
 
 #: Sensors whose exact 0.0 is a normal reading when unloaded, never a stuck value.
 ZERO_WHEN_UNLOADED = frozenset({'grf', 'grf_torque', 'acc'})
@@ -178,11 +178,7 @@ class FilterEstimator:
 
     def _adapted(self, q_scale: QScale) -> QScale:
         """``q_scale`` with the adapted scale of q_theta_dot applied to THETA_DOT."""
-        if self.q_theta_dot_scale == 1.0:
-            return q_scale
-        scale = np.array(np.broadcast_to(np.asarray(q_scale, float), (self.n,)))
-        scale[THETA_DOT] *= self.q_theta_dot_scale
-        return scale
+        return scale_state(q_scale, self.n, THETA_DOT, self.q_theta_dot_scale)
 
     def _adapt_q(self, dt: float) -> None:
         """Covariance matching of the gyro: ``log s += dt/T (nis - 1)`` with the gyro's NIS of

@@ -93,6 +93,16 @@ def scaled_noise(Q: np.ndarray, q_scale: QScale) -> np.ndarray:
     return Q * np.outer(s, s)
 
 
+def scale_state(q_scale: QScale, n: int, index: int, factor: float) -> QScale:
+    """``q_scale`` (scalar or per state, of ``n`` states) with state ``index`` times ``factor``;
+    ``q_scale`` itself when the factor is 1."""
+    if factor == 1.0:
+        return q_scale
+    scale = np.array(np.broadcast_to(np.asarray(q_scale, float), (n,)))
+    scale[index] *= factor
+    return scale
+
+
 def _gate(y: np.ndarray, S: np.ndarray, gate: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
     """(NIS y_i^2 / S_ii per measurement, accepted mask)."""
     nis = y * y / np.diagonal(S)
