@@ -69,32 +69,43 @@ void pack_panels(int rows, int cols, const double *W, double *out)
         memcpy(out + r * cols, W + r * cols, sizeof(double) * (size_t)cols);
 }
 
-/* y = W x, W (rows x cols) in panel layout. */
+/* Four doubles as one vector (GCC vector extension; loads and stores need no alignment). */
+typedef double v4 __attribute__((vector_size(32), aligned(8)));
+
+/* y = W x, W (rows x cols) in panel layout. Two panels at a time: four independent vector sums,
+ * so that the multiply-adds of one column do not wait for each other (each row's sum still
+ * runs over k in order). On a CPU with AVX2 and FMA (x86-64-v3, chosen at load time) they are
+ * fused multiply-adds on 4 doubles; elsewhere the baseline code (2 doubles per instruction). */
+__attribute__((target_clones("arch=x86-64-v3", "default")))
 static void matvec(int rows, int cols, const double *W, const double *x, double *y)
 {
+    _Static_assert(PANEL == 8, "a panel is two vectors of four");
     int r = 0;
-    for (; r + PANEL <= rows; r += PANEL) {
-        const double *w = W + r * cols;
-        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0, s7 = 0.0;
-        for (int k = 0; k < cols; k++, w += PANEL) {
+    for (; r + 2 * PANEL <= rows; r += 2 * PANEL) {
+        const double *a = W + r * cols, *b = a + PANEL * cols;
+        v4 s0 = {0.0}, s1 = {0.0}, s2 = {0.0}, s3 = {0.0};
+        for (int k = 0; k < cols; k++, a += PANEL, b += PANEL) {
             double xk = x[k];
-            s0 += w[0] * xk;
-            s1 += w[1] * xk;
-            s2 += w[2] * xk;
-            s3 += w[3] * xk;
-            s4 += w[4] * xk;
-            s5 += w[5] * xk;
-            s6 += w[6] * xk;
-            s7 += w[7] * xk;
+            s0 += *(const v4 *)a * xk;
+            s1 += *(const v4 *)(a + 4) * xk;
+            s2 += *(const v4 *)b * xk;
+            s3 += *(const v4 *)(b + 4) * xk;
         }
-        y[r] = s0;
-        y[r + 1] = s1;
-        y[r + 2] = s2;
-        y[r + 3] = s3;
-        y[r + 4] = s4;
-        y[r + 5] = s5;
-        y[r + 6] = s6;
-        y[r + 7] = s7;
+        *(v4 *)(y + r) = s0;
+        *(v4 *)(y + r + 4) = s1;
+        *(v4 *)(y + r + 8) = s2;
+        *(v4 *)(y + r + 12) = s3;
+    }
+    for (; r + PANEL <= rows; r += PANEL) {
+        const double *a = W + r * cols;
+        v4 s0 = {0.0}, s1 = {0.0};
+        for (int k = 0; k < cols; k++, a += PANEL) {
+            double xk = x[k];
+            s0 += *(const v4 *)a * xk;
+            s1 += *(const v4 *)(a + 4) * xk;
+        }
+        *(v4 *)(y + r) = s0;
+        *(v4 *)(y + r + 4) = s1;
     }
     for (; r < rows; r++)
         y[r] = vec_dot(cols, W + r * cols, x);
