@@ -4,6 +4,7 @@ Both backends of each estimator step through the same 30 s 200 Hz simulated walk
 force dropout); reported is the best of ``--repeat`` runs of CPU time per sample (process_time:
 less disturbed by the other processes on the shared cores than wall time), all-in: the Python
 call, reading the Measurement, the step, building the Estimate. The load average is printed.
+``no memory``: the hybrid with ``stride_memory=False`` (its memory and third LSTM step left out).
 
 The second table is the same walk with 0.1 ms of stamp jitter: every dt is new, so at every
 step the native backend calls Python's ProcessModel for F(dt), u(dt), Q(dt) (without jitter it
@@ -45,11 +46,12 @@ def main(argv=None) -> None:
         measurements = measurements_from_trial(trial)
         print(f'\n{len(measurements)} samples ({args.duration:g} s at 200 Hz, stamp jitter '
               f'{jitter_s * 1e3:g} ms), best of {args.repeat}, load average {os.getloadavg()[0]:.2f}')
-        print(f'{"estimator":10s} {"python [us]":>12s} {"native [us]":>12s} {"speed-up":>9s}')
-        for name in ('hybrid', 'ukf'):
-            python, native = (us_per_sample(make_estimator(name, backend=b), measurements, args.repeat)
+        print(f'{"estimator":12s} {"python [us]":>10s} {"native [us]":>12s} {"speed-up":>9s}')
+        for label, name, over in (('hybrid', 'hybrid', {}), ('  no memory', 'hybrid', {'stride_memory': False}),
+                                  ('ukf', 'ukf', {})):
+            python, native = (us_per_sample(make_estimator(name, backend=b, **over), measurements, args.repeat)
                               for b in ('python', 'native'))
-            print(f'{name:10s} {python:12.1f} {native:12.2f} {python / native:8.1f}x')
+            print(f'{label:12s} {python:10.1f} {native:12.2f} {python / native:8.1f}x')
 
 
 if __name__ == '__main__':

@@ -4,7 +4,8 @@
  * gyro scaling the angle's R and, uncalibrated, the Q of its slow error e; the F_z scale fit against the force sensor while the body mass
  * is the prior's), the raised
  * Q_t of F_z in dropouts, the UKF step, and
- * the per-user calibration's covariance scales and angle drift variance. The LSTM scales
+ * the per-user calibration's covariance scales and angle drift variance; in dropouts the
+ * stride memory's F_z weighed in by how much its checked error beat the LSTM's. The LSTM scales
  * forces with the UKF's body mass (one estimator, fed by the UKF). */
 #include <math.h>
 #include <stddef.h>
@@ -34,6 +35,12 @@ void hybrid_reset(Hybrid *h)
     h->check.d = h->check.ms = h->check.expected = 0.0;
     h->check.scale = 1.0;
     h->grf_sums[0] = h->grf_sums[1] = 0.0;
+    if (h->has_memory) {
+        memory_reset(&h->memory);
+        lstm_reset(&h->check_lstm);
+    }
+    h->grf_check[0] = h->grf_check[1] = 0.0;
+    h->memory_weight = 0.0;
 }
 
 /* HybridEstimator._dt: time since the previous sample for the variance inflation (nominal when
@@ -101,37 +108,73 @@ static double grf_gain(const Hybrid *h, double prior_a)
     return (h->grf_sums[1] + k * prior_a) / (h->grf_sums[0] + k);
 }
 
-/* HybridEstimator._fit_grf: update the F_z scale fit with a valid force reading; the F_z
- * pseudo-measurement (the LSTM's own once the body mass is estimated or given). */
-static double fit_grf(Hybrid *h, const Reading *r, double f_lstm, double dt)
+/* HybridEstimator._fitted: an F_z of the LSTM [N] with the F_z scale fit as it stands. */
+static double fitted(const Hybrid *h, double f_lstm)
 {
     const BodyMass *mass = &h->filter.mass;
-    const FilterParams *fp = &h->filter.p;
-    double weight = mass->value * mass->g, unit = mass->prior_kg * mass->g;
-    double x = f_lstm / weight;
-    if (r->grf_z.has && isfinite(r->grf_z.v) && fp->valid_lo[2] <= r->grf_z.v && r->grf_z.v <= fp->valid_hi[2]) {
-        double w = -expm1(-dt / h->p.grf_fit_window_s);
-        h->grf_sums[0] += w * (x - h->grf_sums[0]);
-        h->grf_sums[1] += w * (r->grf_z.v / unit - h->grf_sums[1]);
-    }
     if (!body_mass_is_prior(mass))
         return f_lstm;
-    return grf_gain(h, weight / unit) * x * unit;
+    double weight = mass->value * mass->g, unit = mass->prior_kg * mass->g;
+    return grf_gain(h, weight / unit) * (f_lstm / weight) * unit;
 }
 
-void hybrid_adaptation(const Hybrid *h, double out[3])
+/* HybridEstimator._fit_grf: update the F_z scale fit with a valid force reading (sensor_ok,
+ * sensor [N]); the F_z pseudo-measurement (the LSTM's own once the body mass is estimated or
+ * given). */
+static double fit_grf(Hybrid *h, int sensor_ok, double sensor, double f_lstm, double dt)
+{
+    const BodyMass *mass = &h->filter.mass;
+    double weight = mass->value * mass->g, unit = mass->prior_kg * mass->g;
+    if (sensor_ok) {
+        double w = -expm1(-dt / h->p.grf_fit_window_s);
+        h->grf_sums[0] += w * (f_lstm / weight - h->grf_sums[0]);
+        h->grf_sums[1] += w * (sensor / unit - h->grf_sums[1]);
+    }
+    return fitted(h, f_lstm);
+}
+
+/* HybridEstimator._check_grf: the windowed mean square of the check LSTM's F_z error. */
+static void check_grf(Hybrid *h, double f_check, double sensor, double dt)
+{
+    if (h->p.adaptation)
+        f_check = fitted(h, f_check);
+    double w = -expm1(-dt / h->p.grf_check_window_s), error = f_check - sensor;
+    h->grf_check[0] += w * (error * error - h->grf_check[0]);
+    h->grf_check[1] += dt;
+}
+
+/* HybridEstimator._with_memory: the dropout's F_z value and variance with the stride memory's
+ * checked prediction (has, remembered, var_memory) weighed in by how much it beat the LSTM. */
+static void with_memory(Hybrid *h, double *z_grf, double *var_grf, int has, double remembered,
+                        double var_memory)
+{
+    if (!has || !isfinite(var_memory) || h->grf_check[1] < h->p.grf_check_min_s)
+        return;
+    double s = h->grf_check[0] / -expm1(-h->grf_check[1] / h->p.grf_check_window_s);
+    double w = (s - var_memory) / (s + var_memory);
+    if (!(w > 0.0))
+        return;
+    h->memory_weight = w;
+    *z_grf = w * remembered + (1.0 - w) * *z_grf;
+    *var_grf = *var_grf * (1.0 - w);
+}
+
+void hybrid_adaptation(const Hybrid *h, double out[4])
 {
     const BodyMass *mass = &h->filter.mass;
     double weight = mass->value * mass->g, unit = mass->prior_kg * mass->g;
     out[0] = h->check.expected > 0 ? h->check.ms / h->check.expected : 0.0;
     out[1] = h->check.scale;
     out[2] = body_mass_is_prior(mass) ? grf_gain(h, weight / unit) * unit / weight : 1.0;
+    out[3] = h->memory_weight;
 }
 
 /* The LSTM's pseudo-measurements of this step into extra (F_z: z_grf, the fitted one with the
- * adaptation); returns how many. */
-static int pseudo_measurements(const Hybrid *h, const LstmEstimate *e, double dt, int grf_missing,
-                               double var_v, double z_grf, Extra extra[2])
+ * adaptation, and in a dropout the stride memory's prediction `remembered` weighed in);
+ * returns how many. */
+static int pseudo_measurements(Hybrid *h, const LstmEstimate *e, double dt, int grf_missing,
+                               double var_v, double z_grf, int has_memory, double remembered,
+                               double var_memory, Extra extra[2])
 {
     const HybridParams *p = &h->p;
     double c_theta = h->check.scale * py_max(p->theta_corr_time_s / dt, 1.0);
@@ -140,10 +183,11 @@ static int pseudo_measurements(const Hybrid *h, const LstmEstimate *e, double dt
     extra[0].variance = c_theta * var_v;
     if (!grf_missing)
         return 1;
-    double c_grf = p->grf_r_scale * py_max(p->grf_corr_time_s / dt, 1.0);
+    double c_grf = p->grf_r_scale * py_max(p->grf_corr_time_s / dt, 1.0), var_grf = e->var_grf;
+    with_memory(h, &z_grf, &var_grf, has_memory, remembered, var_memory);
     extra[1].sensor = S_LSTM_GRF;
     extra[1].value = z_grf;
-    extra[1].variance = c_grf * py_max(e->var_grf, p->min_variance_grf_bw * (e->weight * e->weight));
+    extra[1].variance = c_grf * py_max(var_grf, p->min_variance_grf_bw * (e->weight * e->weight));
     return 2;
 }
 
@@ -160,7 +204,7 @@ static void calibrate(const HybridParams *p, int grf_missing, double cov[9])
  * filter takes it (a finite int or float). Returns OK or PYTHON_ERROR. */
 int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output *out)
 {
-    LstmEstimate lstm, grf;
+    LstmEstimate lstm, grf, check;
     Extra extra[2];
     int n_extra = 0, lstm_on = isfinite(stamp);
     if (lstm_on) {
@@ -170,18 +214,38 @@ int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output 
             lstm.grf_z = grf.grf_z;
             lstm.var_grf = grf.var_grf;
         }
+        if (h->has_memory) {         /* the F_z LSTM without the force sensor, for its check */
+            Reading without = *r;
+            without.grf_z.has = without.grf_x.has = without.torque.has = 0;
+            lstm_step(&h->check_lstm, stamp, &without, h->filter.mass.value, &check);
+        }
     }
     double dt = sample_dt(h, stamp);
     int grf_missing = !r->grf_z.has || !isfinite(r->grf_z.v);
+    const FilterParams *fp = &h->filter.p;
+    int sensor_ok = r->grf_z.has && isfinite(r->grf_z.v) && fp->valid_lo[2] <= r->grf_z.v
+                    && r->grf_z.v <= fp->valid_hi[2];
+    int has_memory = 0;
+    double remembered = 0.0, var_memory = INFINITY;
+    if (h->has_memory && isfinite(stamp)) {
+        Opt gyro = r->gyro, knee = r->knee, sensor = {sensor_ok, r->grf_z.v};
+        gyro.has = gyro.has && isfinite(gyro.v) && fp->valid_lo[0] <= gyro.v && gyro.v <= fp->valid_hi[0];
+        knee.has = knee.has && isfinite(knee.v);
+        has_memory = memory_step(&h->memory, stamp, &gyro, &knee, &sensor, dt, &remembered, &var_memory);
+    }
+    h->memory_weight = 0.0;
     if (lstm_on) {
         const HybridParams *p = &h->p;
         double var_v = p->theta_r_scale * py_max(lstm.var_theta, p->min_variance_theta);
         double z_grf = lstm.grf_z;
         if (p->adaptation) {
             check_angle(h, stamp, r, lstm.theta, var_v);
-            z_grf = fit_grf(h, r, z_grf, dt);
+            z_grf = fit_grf(h, sensor_ok, r->grf_z.v, z_grf, dt);
         }
-        n_extra = pseudo_measurements(h, &lstm, dt, grf_missing, var_v, z_grf, extra);
+        if (h->has_memory && sensor_ok)
+            check_grf(h, check.grf_z, r->grf_z.v, dt);
+        n_extra = pseudo_measurements(h, &lstm, dt, grf_missing, var_v, z_grf, has_memory, remembered,
+                                      var_memory, extra);
     }
     Opt sensors[N_VALIDATED] = {r->gyro, r->acc, r->grf_z, r->torque};
     const double *q_scale = grf_missing ? h->p.q_dropout : NULL;

@@ -58,7 +58,10 @@ static const Field HYBRID_DOUBLES[] = {
     HP(theta_offset_rad), HP(min_variance_theta), HP(min_variance_grf_bw), HP(nominal_dt),
     HP(dt_min), HP(dt_max), HP(theta_check_time_s), HP(theta_check_window_s), HP(theta_check_start_s),
     HP(theta_r_scale_max), HP(theta_error_var), HP(theta_error_time_s),
-    HP(grf_fit_window_s), HP(grf_fit_prior_s), HP(grf_fit_mean_bw)};
+    HP(grf_fit_window_s), HP(grf_fit_prior_s), HP(grf_fit_mean_bw), HP(grf_check_window_s),
+    HP(grf_check_min_s)};
+#define MD(name) {"memory_" #name, offsetof(Memory, name)}
+static const Field MEMORY_DOUBLES[] = {MD(bin_s), MD(match_ratio), MD(check_window_s), MD(check_min_s)};
 #define COUNT(table) ((int)(sizeof(table) / sizeof(table[0])))
 
 static PyObject *spec_item(PyObject *spec, const char *key)
@@ -333,6 +336,41 @@ static int parse_lstm(PyObject *spec, Lstm *l)
     return 0;
 }
 
+/* The stride memory ("memory": None, or a dict of its sizes and numbers) and the F_z check's
+ * LSTM ("grf_check_lstm"). */
+static int parse_memory(PyObject *spec, Hybrid *h)
+{
+    PyObject *memory = spec_item(spec, "memory");
+    if (memory == NULL)
+        return -1;
+    h->has_memory = memory != Py_None;
+    if (!h->has_memory)
+        return 0;
+    Memory *m = &h->memory;
+    if (!PyDict_Check(memory)) {
+        PyErr_SetString(PyExc_TypeError, "native estimator: memory must be a dict or None");
+        return -1;
+    }
+    if (read_fields(memory, MEMORY_DOUBLES, COUNT(MEMORY_DOUBLES), m) < 0
+        || spec_long(memory, "memory_window", 2, 1000000, &m->window) < 0
+        || spec_long(memory, "memory_lags", 2, 10000000, &m->lags) < 0
+        || spec_long(memory, "memory_min_lag", 2, m->lags, &m->min_lag) < 0
+        || spec_long(memory, "memory_size", m->lags + m->window + 1, m->lags + m->window + 1, &m->size) < 0)
+        return -1;
+    if (memory_alloc(m) < 0) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    PyObject *check = spec_item(spec, "grf_check_lstm");
+    if (check == NULL)
+        return -1;
+    if (!PyDict_Check(check)) {
+        PyErr_SetString(PyExc_TypeError, "native estimator: grf_check_lstm must be a dict");
+        return -1;
+    }
+    return parse_lstm(check, &h->check_lstm);
+}
+
 static int parse_hybrid(PyObject *spec, Hybrid *h)
 {
     HybridParams *p = &h->p;
@@ -361,6 +399,8 @@ static int parse_hybrid(PyObject *spec, Hybrid *h)
             return -1;
         }
     }
+    if (parse_memory(spec, h) < 0)
+        return -1;
     PyObject *cal = spec_item(spec, "calibration");
     if (cal == NULL)
         return -1;
@@ -546,6 +586,8 @@ static void Estimator_dealloc(Estimator *self)
     if (self->hybrid) {
         lstm_free(&self->h.lstm.net);
         lstm_free(&self->h.grf_lstm.net);     /* zeroed if there is none */
+        lstm_free(&self->h.check_lstm.net);   /* zeroed without the memory */
+        memory_free(&self->h.memory);
     }
     Py_XDECREF(self->process);
     Py_XDECREF(self->estimate_type);
@@ -788,16 +830,16 @@ static PyObject *doubles_tuple(const double *v, int n)
     return t;
 }
 
-/* (theta_check, theta_r_scale, grf_gain) of the hybrid's noise adaptation. */
+/* (theta_check, theta_r_scale, grf_gain, grf_memory_weight) of the hybrid's noise adaptation. */
 static PyObject *Estimator_adaptation(Estimator *self, PyObject *unused)
 {
     if (!self->hybrid) {
         PyErr_SetString(PyExc_TypeError, "native estimator: the UKF alone has no noise adaptation");
         return NULL;
     }
-    double v[3];
+    double v[4];
     hybrid_adaptation(&self->h, v);
-    return doubles_tuple(v, 3);
+    return doubles_tuple(v, 4);
 }
 
 /* (x, P row-major) of the full state, as tuples. */
@@ -817,7 +859,7 @@ static PyMethodDef Estimator_methods[] = {
     {"mass", (PyCFunction)Estimator_mass, METH_NOARGS, "(body mass in use [kg], its source)."},
     {"state", (PyCFunction)Estimator_state, METH_NOARGS, "(x, P row-major) of the full state, tuples."},
     {"adaptation", (PyCFunction)Estimator_adaptation, METH_NOARGS,
-     "(theta_check, theta_r_scale, grf_gain) of the hybrid's noise adaptation."},
+     "(theta_check, theta_r_scale, grf_gain, grf_memory_weight) of the hybrid's noise adaptation."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -5,6 +5,7 @@
  *   body_mass.c  BodyMassEstimator (ankle_estimator/core/body_mass.py)
  *   lstm.c       NumpyLSTM, LSTMPredictor, FeatureMap.from_measurement, LSTMEstimator.step
  *   hybrid.c     HybridEstimator.step (ankle_estimator/core/hybrid.py)
+ *   memory.c     StrideMemory (ankle_estimator/core/stride_memory.py)
  *   linalg.c     the small dense matrix operations they need
  *   module.c     the Python type: specification, Measurement in, Estimate out, counters
  * Nothing of the ankle model is written here: the state size, F(dt), u(dt), Q(dt), the prior,
@@ -220,6 +221,32 @@ void lstm_free(Net *net);
 void lstm_reset(Lstm *l);
 void lstm_step(Lstm *l, double stamp, const Reading *r, double body_mass_kg, LstmEstimate *out);
 
+/* ------------------------------------------------------------------ memory.c */
+/* StrideMemory: bins of (scaled gyro, knee) and measured F_z in rings of `size` bins, D(l) per lag. */
+typedef struct {
+    double bin_s, match_ratio, check_window_s, check_min_s;
+    long window, lags, min_lag, size;           /* in bins, as the Python object computed them */
+    double *x;                                  /* size x 2: scaled gyro and knee per bin */
+    double *f;                                  /* size: mean measured F_z per bin [N], NaN if none */
+    double *d;                                  /* lags + 1: D(l) (index 0 unused) */
+    char *usable;                               /* size: F_z of the bin and the two after it known */
+    long bins, open;                            /* bins closed; index of the bin being filled */
+    int started;
+    double t0;
+    double sums[3];                             /* gyro, knee, F_z of the open bin */
+    long counts[3];
+    double held[2];                             /* the last bin's channels */
+    long lag;                                   /* l* of the newest bin, 0: no match */
+    double check_ms, check_s;                   /* the check against the sensor */
+} Memory;
+
+int memory_alloc(Memory *m);
+void memory_free(Memory *m);
+void memory_reset(Memory *m);
+/* One sample: 1 with the prediction [N] and its variance (INFINITY until checked), or 0. */
+int memory_step(Memory *m, double stamp, const Opt *gyro, const Opt *knee, const Opt *grf, double dt,
+                double *prediction, double *variance);
+
 /* ------------------------------------------------------------------ hybrid.c */
 typedef struct {
     double theta_corr_time_s, grf_corr_time_s, theta_r_scale, grf_r_scale, theta_offset_rad;
@@ -235,6 +262,7 @@ typedef struct {
     double theta_check_time_s, theta_check_window_s, theta_check_start_s;
     double theta_r_scale_max, theta_error_var, theta_error_time_s;   /* e: sigma_e^2, T_e */
     double grf_fit_window_s, grf_fit_prior_s, grf_fit_mean_bw;
+    double grf_check_window_s, grf_check_min_s;   /* the LSTM's F_z check without the sensor */
 } HybridParams;
 
 /* The angle check's state (HybridEstimator._check_*): the last sample it took, the high-passed
@@ -255,11 +283,16 @@ typedef struct {
     double last_stamp;
     AngleCheck check;
     double grf_sums[2];             /* the F_z scale fit: windowed means of x and y */
+    int has_memory;                 /* the stride memory and the LSTM's F_z check are on */
+    Memory memory;
+    Lstm check_lstm;                /* the F_z LSTM stepped without the force sensor */
+    double grf_check[2];            /* its error's windowed mean square [N^2], seconds checked */
+    double memory_weight;           /* the memory's weight in the last F_z pseudo-measurement */
 } Hybrid;
 
 void hybrid_reset(Hybrid *h);
 int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output *out);
-/* HybridEstimator.adaptation: out = theta_check, theta_r_scale, grf_gain. */
-void hybrid_adaptation(const Hybrid *h, double out[3]);
+/* HybridEstimator.adaptation: out = theta_check, theta_r_scale, grf_gain, grf_memory_weight. */
+void hybrid_adaptation(const Hybrid *h, double out[4]);
 
 #endif

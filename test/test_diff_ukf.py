@@ -49,10 +49,11 @@ def model_path(tmp_path_factory):
 def _hybrid_run(model_path, trial):
     """States of HybridEstimator after each step, and the pseudo-measurements it fused. The
     differentiable filter models the hybrid without its online adaptations (the noise
-    adaptation of the LSTM's variances, the adapted Q of theta_dot): both off here."""
+    adaptation of the LSTM's variances, the adapted Q of theta_dot, the stride memory's F_z
+    in dropouts): all off here."""
     hyb = HybridEstimator(model_path, 'IV', body_mass_kg=trial.body_mass_kg,
                           filter_config=hybrid_filter_config(q_theta_dot_adapt_max=1.0),
-                          config=HybridConfig(noise_adaptation=False))
+                          config=HybridConfig(noise_adaptation=False, stride_memory=False))
     fused, step_with = [], hyb.ukf.step_with
 
     def recording(m, extra=None, q_scale=1.0, variances=None):

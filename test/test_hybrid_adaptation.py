@@ -26,6 +26,8 @@ from conftest import SUITE_COHORT_SEED
 from test_native import everything, hybrid_pair, run_both
 
 OFF = {'noise_adaptation': False}
+#: The stride memory (test_stride_memory.py) off in both arms where the adaptation alone is compared.
+NO_MEMORY = {'stride_memory': False}
 
 
 def _walk(subject, speed, duration, seed=71, dropouts=((11.0, 12.0),), **kwargs):
@@ -144,7 +146,8 @@ def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subj
     drop = ~trial.grf_published
     err = {}
     for label, estimator in (('ukf', make_estimator('ukf')), ('lstm', make_estimator('lstm')),
-                             ('off', make_estimator('hybrid', **OFF)), ('on', make_estimator('hybrid'))):
+                             ('off', make_estimator('hybrid', **OFF, **NO_MEMORY)),
+                             ('on', make_estimator('hybrid', **NO_MEMORY))):
         x, _ = _run(estimator, ms)
         err[label] = metrics.nrmse_pct(trial.grf_z_true, x[:, 1], drop)
     assert err['off'] > 0.85 * err['lstm']       # measured 0.95 (17.6 vs 18.5 %), 0.96 (15.6 vs 16.3 %)
@@ -186,14 +189,16 @@ def test_on_a_subject_the_lstm_fits_nothing_changes(backend):
     """A validation subject: the angle check stays below 1 and the dropout comes after the body
     mass has converged, so the hybrid is the one without the adaptation, to the last bit."""
     _, ms = _walk(1, 3.0, 10.0, dropouts=((7.0, 8.0),))
-    on, off = make_estimator('hybrid', backend=backend), make_estimator('hybrid', backend=backend, **OFF)
+    on = make_estimator('hybrid', backend=backend, **NO_MEMORY)
+    off = make_estimator('hybrid', backend=backend, **OFF, **NO_MEMORY)
     checks = []
     for m in ms:
         a, b = on.step(m), off.step(m)
         assert (a.theta, a.grf_z, a.covariance.tolist()) == (b.theta, b.grf_z, b.covariance.tolist())
         checks.append(on.adaptation['theta_check'])
     assert max(checks) < 1.0 and on.body_mass_source == 'estimated'
-    assert off.adaptation == {'theta_check': 0.0, 'theta_r_scale': 1.0, 'grf_gain': 1.0}
+    assert off.adaptation == {'theta_check': 0.0, 'theta_r_scale': 1.0, 'grf_gain': 1.0,
+                              'grf_memory_weight': 0.0}
 
 
 def test_adaptation_parameters_are_checked():

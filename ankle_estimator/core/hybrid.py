@@ -44,6 +44,12 @@ Per IMU sample ``t``:
    * F_z: until the body mass estimate has converged, the LSTM's F_z (in body weights) is
      scaled by this person's weight as the force sensor shows it (ratio of windowed means,
      ``grf_fit_window_s``, a prior worth ``grf_fit_prior_s`` of data) instead of the prior's.
+   * the stride memory (``stride_memory``, :mod:`ankle_estimator.core.stride_memory`; docs/hybrid.md,
+     "Stride memory"): F_z in a dropout recalled from this person's past strides by the gait
+     phase (gyro and knee matched), its error checked against the sensor while it worked, and
+     so is the LSTM's F_z without the sensor (a third LSTM step, ``grf_check_lstm``); where
+     both checks have run and the memory's error was the smaller, the F_z pseudo-measurement
+     weighs the memory in by how much it beat the LSTM (``_with_memory``).
 4. **Consistency**: the UKF's physical bounds and SPD covariance guards (see filters/).
 
 Without a calibration the UKF keeps the model-based UKF's weak pull of the angle toward the
@@ -69,6 +75,7 @@ from ankle_estimator.core.filters.model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, 
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.core.lstm.infer import LSTMEstimator
 from ankle_estimator.core.lstm.io import LSTMModel, default_model_path, load_model
+from ankle_estimator.core.stride_memory import StrideMemory
 
 
 #: The sample interval [s] the variance inflation assumes when the real one is unknown or absurd,
@@ -105,6 +112,16 @@ class HybridConfig:
     theta_r_scale_max: float = 1000.0   # bound of the R scale (>= 1) [1]
     grf_fit_window_s: float = 5.0       # window of the F_z scale fit's means [s]
     grf_fit_prior_s: float = 1.0        # weight of its prior (the body weight in use) [s of data]
+    # --- the stride memory (docs/hybrid.md, "Stride memory"; core/stride_memory.py) -------------
+    stride_memory: bool = True          # F_z in dropouts also from this person's past strides
+    memory_length_s: float = 8.0        # how far back a matching stride is looked for [s]
+    memory_window_s: float = 0.3        # the stretch of gyro and knee that is matched [s]
+    memory_min_lag_s: float = 0.35      # the shortest lag taken (shorter than any stride) [s]
+    memory_bin_s: float = 0.01          # the memory's time bins [s]
+    memory_match_ratio: float = 0.3     # a match's distance, at most this share of the window's spread [1]
+    memory_check_window_s: float = 1.0  # window of the memory's error check against the sensor [s]
+    grf_check_window_s: float = 3.0     # window of the LSTM's F_z check (without the sensor) [s]
+    grf_check_min_s: float = 0.5        # either check's least duration before it counts [s]
 
     @classmethod
     def from_dict(cls, values: dict) -> 'HybridConfig':
@@ -139,6 +156,10 @@ HYBRID_RANGES = {
     'theta_check_time_s': (1e-3, 100.0), 'theta_check_window_s': (1e-3, 1e3),
     'theta_check_start_s': (1e-3, 100.0), 'theta_r_scale_max': (1.0, 1e6),
     'grf_fit_window_s': (1e-3, 1e3), 'grf_fit_prior_s': (1e-3, 1e3),
+    'memory_length_s': (0.1, 60.0), 'memory_window_s': (0.02, 5.0), 'memory_min_lag_s': (0.02, 10.0),
+    'memory_bin_s': (1e-3, 0.1), 'memory_match_ratio': (1e-6, 10.0),
+    'memory_check_window_s': (1e-3, 1e3), 'grf_check_window_s': (1e-3, 1e3),
+    'grf_check_min_s': (1e-3, 1e3),
 }
 
 
@@ -203,6 +224,14 @@ class HybridEstimator:
         if self.grf_lstm is not None and self.grf_lstm.model.case != case:
             raise ValueError(f'{self.grf_lstm.model.path}: the F_z model is for input case '
                              f'{self.grf_lstm.model.case}, not input case {case}')
+        self.memory = self.grf_check_lstm = None
+        if self.cfg.stride_memory:
+            cfg = self.cfg
+            self.memory = StrideMemory(cfg.memory_bin_s, cfg.memory_window_s, cfg.memory_length_s,
+                                       cfg.memory_min_lag_s, cfg.memory_match_ratio,
+                                       cfg.memory_check_window_s, cfg.grf_check_min_s)
+            source = self.grf_lstm or self.lstm       # its F_z, checked without the force sensor
+            self.grf_check_lstm = LSTMEstimator(source.model, case=case, mass=self.ukf.mass)
         self._q_dropout = np.ones(self.ukf.n)
         self._q_dropout[GRF_Z] = self.cfg.q_grf_dropout_scale
         self.reset()
@@ -223,6 +252,13 @@ class HybridEstimator:
         # the F_z scale fit: windowed means of the LSTM's x [BW] and the sensor's y [prior
         # body weights]
         self._grf_sums = [0.0, 0.0]
+        # the stride memory and the LSTM's F_z check: mean square of the check's error [N^2],
+        # seconds checked; the memory's weight in the last F_z pseudo-measurement
+        if self.memory is not None:
+            self.memory.reset()
+            self.grf_check_lstm.reset()
+        self._grf_check = [0.0, 0.0]
+        self._memory_weight = 0.0
 
     @property
     def model(self):
@@ -244,11 +280,17 @@ class HybridEstimator:
         try:
             lstm = self.lstm.step(m) if math.isfinite(m.stamp) else None
             grf = lstm if lstm is None or self.grf_lstm is None else self.grf_lstm.step(m)
+            check = None if lstm is None or self.grf_check_lstm is None else \
+                self.grf_check_lstm.step(replace(m, grf_z=None, grf_x=None, grf_torque_y=None))
         except ValueError:
             lstm = None
         dt = self._dt(m.stamp)
         extra = {}
         grf_missing = m.grf_z is None or not math.isfinite(m.grf_z)
+        sensor = self._valid_grf(m)
+        remembered = self._remember(m, sensor, dt) if self.memory is not None and \
+            math.isfinite(m.stamp) else (None, math.inf)
+        self._memory_weight = 0.0
         if lstm is not None:
             cfg = self.cfg
             var_theta, var_grf = lstm.covariance[0, 0], grf.covariance[2, 2]
@@ -257,11 +299,14 @@ class HybridEstimator:
             z_grf = grf.grf_z
             if cfg.noise_adaptation:
                 self._check_angle(m, lstm.theta, var_v)
-                z_grf = self._fit_grf(m, z_grf, dt)
+                z_grf = self._fit_grf(sensor, z_grf, dt)
+            if check is not None and sensor is not None:
+                self._check_grf(check.grf_z, sensor, dt)
             c_theta = self._theta_r_adapt * max(cfg.theta_corr_time_s / dt, 1.0)
             extra['lstm_theta'] = (lstm.theta + cfg.theta_offset_rad, c_theta * var_v)
             if grf_missing:
                 c_grf = cfg.grf_r_scale * max(cfg.grf_corr_time_s / dt, 1.0)
+                z_grf, var_grf = self._with_memory(z_grf, var_grf, *remembered)
                 extra['lstm_grf'] = (z_grf, c_grf * max(var_grf, cfg.min_variance_grf_bw * weight2))
         q_scale = self._q_dropout if grf_missing else 1.0
         if self.calibration is None:                  # the slow error e: Q scaled as R
@@ -272,6 +317,50 @@ class HybridEstimator:
             covariance[0, 0] += self.cfg.calibration_drift_std_rad ** 2
             estimate = replace(estimate, covariance=covariance)   # the UKF's own stays unscaled
         return estimate
+
+    def _valid_grf(self, m: Measurement) -> Optional[float]:
+        """The force sensor's F_z [N] if it is a value the filter takes (finite, in range), else None."""
+        grf, (lo, hi) = m.grf_z, self.ukf.cfg.grf_valid_n
+        return float(grf) if grf is not None and math.isfinite(grf) and lo <= grf <= hi else None
+
+    def _remember(self, m: Measurement, sensor: Optional[float], dt: float) -> tuple:
+        """The stride memory's step: (its F_z prediction [N] or None, its variance [N^2])."""
+        gyro, knee = m.gyro_y, m.knee
+        limit = self.ukf.cfg.gyro_abs_max
+        gyro = float(gyro) if gyro is not None and math.isfinite(gyro) and -limit <= gyro <= limit else None
+        knee = float(knee) if knee is not None and math.isfinite(knee) else None
+        return self.memory.step(m.stamp, gyro, knee, sensor, dt)
+
+    def _check_grf(self, f_check: float, sensor: float, dt: float) -> None:
+        """The LSTM's F_z check: its F_z stepped without the force sensor (``grf_check_lstm``,
+        scaled as the F_z pseudo-measurement is), against the sensor's ``sensor`` [N]; a
+        windowed mean square (``grf_check_window_s``) of the error."""
+        if self.cfg.noise_adaptation:
+            f_check = self._fitted(f_check)
+        check = self._grf_check
+        w = -math.expm1(-dt / self.cfg.grf_check_window_s)
+        error = f_check - sensor
+        check[0] += w * (error * error - check[0])
+        check[1] += dt
+
+    def _with_memory(self, z_grf: float, var_grf: float, remembered: Optional[float],
+                     var_memory: float) -> tuple:
+        """The F_z pseudo-measurement in a dropout (value [N], variance [N^2]): the LSTM's, or
+        where the stride memory has a checked prediction and the LSTM's F_z check has run, with
+        s the LSTM's mean square error without the sensor and v the memory's, the memory
+        weighed in by how much it beat the LSTM: z = w F_memory + (1 - w) F_lstm,
+        w = (s - v) / (s + v) where v < s (0 where not; the inverse-variance weight s / (s + v)
+        less v / (s + v): the closer the two, the less a noisy check decides), and the
+        LSTM's variance times 1 - w."""
+        check = self._grf_check
+        if remembered is None or not math.isfinite(var_memory) or check[1] < self.cfg.grf_check_min_s:
+            return z_grf, var_grf
+        s = check[0] / -math.expm1(-check[1] / self.cfg.grf_check_window_s)
+        w = (s - var_memory) / (s + var_memory)
+        if not w > 0.0:
+            return z_grf, var_grf
+        self._memory_weight = w
+        return w * remembered + (1.0 - w) * z_grf, var_grf * (1.0 - w)
 
     def _check_angle(self, m: Measurement, theta: float, var_v: float) -> None:
         """The angle check (docs/hybrid.md, "Noise adaptation"). d: the LSTM angle's change since
@@ -314,28 +403,33 @@ class HybridEstimator:
         self._check_expected += w * (expected - self._check_expected)
         self._theta_r_adapt = min(max(self._check_ms / self._check_expected, 1.0), cfg.theta_r_scale_max)
 
-    def _fit_grf(self, m: Measurement, f_lstm: float, dt: float) -> float:
+    def _fit_grf(self, sensor: Optional[float], f_lstm: float, dt: float) -> float:
         """The F_z scale fit (docs/hybrid.md, "Noise adaptation"). The LSTM's F_z is in body
         weights; until the body mass estimate has converged (source 'prior'), the weight W it is
         scaled with is the prior's. Meanwhile the force sensor shows this person's scale: with
         windowed means (``grf_fit_window_s``) of the LSTM's x = F_lstm / W [BW] and of the
         sensor's y = F_z / W0 (W0 the prior body weight, a fixed unit) while it gives a valid
-        value, the F_z pseudo-measurement is ``a x W0``, ``a = (mean y + k W/W0) / (mean x + k)``,
-        the prior a = W/W0 (the uncorrected LSTM) weighing as ``grf_fit_prior_s`` of data
-        (``k = GRF_FIT_MEAN_BW * grf_fit_prior_s / grf_fit_window_s``). Once the mass is
-        estimated or given, the LSTM's own F_z. Returns the F_z pseudo-measurement [N]."""
-        cfg, mass = self.cfg, self.ukf.mass
+        value (``sensor`` [N], None if not), the F_z pseudo-measurement is ``a x W0``,
+        ``a = (mean y + k W/W0) / (mean x + k)``, the prior a = W/W0 (the uncorrected LSTM)
+        weighing as ``grf_fit_prior_s`` of data (``k = GRF_FIT_MEAN_BW * grf_fit_prior_s /
+        grf_fit_window_s``). Once the mass is estimated or given, the LSTM's own F_z. Returns
+        the F_z pseudo-measurement [N]."""
+        mass = self.ukf.mass
         weight, unit = mass.value * G, mass.prior_kg * G
-        x = f_lstm / weight
         sums = self._grf_sums
-        grf, (lo, hi) = m.grf_z, self.ukf.cfg.grf_valid_n
-        if grf is not None and math.isfinite(grf) and lo <= grf <= hi:
-            w = -math.expm1(-dt / cfg.grf_fit_window_s)
-            sums[0] += w * (x - sums[0])
-            sums[1] += w * (grf / unit - sums[1])
+        if sensor is not None:
+            w = -math.expm1(-dt / self.cfg.grf_fit_window_s)
+            sums[0] += w * (f_lstm / weight - sums[0])
+            sums[1] += w * (sensor / unit - sums[1])
+        return self._fitted(f_lstm)
+
+    def _fitted(self, f_lstm: float) -> float:
+        """An F_z of the LSTM [N] with the F_z scale fit as it stands (see :meth:`_fit_grf`)."""
+        mass = self.ukf.mass
         if mass.source != 'prior':
             return f_lstm
-        return self._grf_gain(weight / unit) * x * unit
+        weight, unit = mass.value * G, mass.prior_kg * G
+        return self._grf_gain(weight / unit) * (f_lstm / weight) * unit
 
     def _grf_gain(self, prior_a: float) -> float:
         """a of the F_z scale fit (the LSTM's F_z [BW] to the sensor's [prior body weights])."""
@@ -347,12 +441,15 @@ class HybridEstimator:
     def adaptation(self) -> dict:
         """The noise adaptation's state now: ``theta_check`` (rho, the angle check's mean-square
         ratio), ``theta_r_scale`` (the factor on the angle's R), ``grf_gain`` (the F_z scale fit
-        as a factor on the LSTM's F_z; 1 once the body mass is estimated or given)."""
+        as a factor on the LSTM's F_z; 1 once the body mass is estimated or given),
+        ``grf_memory_weight`` (the stride memory's weight w in the last step's F_z
+        pseudo-measurement; 0 if it had none)."""
         mass = self.ukf.mass
         weight, unit = mass.value * G, mass.prior_kg * G
         gain = self._grf_gain(weight / unit) * unit / weight if mass.source == 'prior' else 1.0
         rho = self._check_ms / self._check_expected if self._check_expected > 0 else 0.0
-        return {'theta_check': rho, 'theta_r_scale': self._theta_r_adapt, 'grf_gain': gain}
+        return {'theta_check': rho, 'theta_r_scale': self._theta_r_adapt, 'grf_gain': gain,
+                'grf_memory_weight': self._memory_weight}
 
     def _dt(self, stamp: float) -> float:
         """Time since the previous sample [s] for the variance inflation (NOMINAL_DT_S when

@@ -207,9 +207,20 @@ def _hybrid_spec(hybrid) -> dict:
         'theta_error_var': cfg.theta_error_std_rad ** 2, 'theta_error_time_s': cfg.theta_error_time_s,
         'grf_fit_window_s': cfg.grf_fit_window_s, 'grf_fit_prior_s': cfg.grf_fit_prior_s,
         'grf_fit_mean_bw': GRF_FIT_MEAN_BW,
+        'grf_check_window_s': cfg.grf_check_window_s, 'grf_check_min_s': cfg.grf_check_min_s,
+        'memory': None if hybrid.memory is None else _memory_spec(hybrid.memory),
+        'grf_check_lstm': None if hybrid.grf_check_lstm is None else _lstm_spec(hybrid.grf_check_lstm),
         'calibration': None if cal is None else (hybrid._cal_scales[False], hybrid._cal_scales[True],
                                                  cfg.calibration_drift_std_rad ** 2),
     }
+
+
+def _memory_spec(memory) -> dict:
+    """The sizes (in bins, as the Python StrideMemory computed them) and numbers of a stride memory."""
+    return {'memory_bin_s': memory.bin_s, 'memory_match_ratio': memory.match_ratio,
+            'memory_check_window_s': memory.check_window_s, 'memory_check_min_s': memory.check_min_s,
+            'memory_window': memory.window, 'memory_lags': memory.lags,
+            'memory_min_lag': memory.min_lag, 'memory_size': memory.size}
 
 
 def _contiguous(spec: dict) -> dict:
@@ -315,4 +326,5 @@ class NativeHybridEstimator(_NativeEstimator):
     @property
     def adaptation(self) -> dict:
         """The noise adaptation's state now, as HybridEstimator.adaptation."""
-        return dict(zip(('theta_check', 'theta_r_scale', 'grf_gain'), self._core.adaptation()))
+        return dict(zip(('theta_check', 'theta_r_scale', 'grf_gain', 'grf_memory_weight'),
+                        self._core.adaptation()))
