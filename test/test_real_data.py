@@ -50,7 +50,7 @@ MEASURED = {
     ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 7.30,
     ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.49,      # 2.68 before
     ('hamner2013', 'ukf', 'ankle_nrmse_offset_free'): 3.07,
-    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 6.16,
+    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 3.57,            # 6.16 before the stride memory
 }
 
 
@@ -70,3 +70,13 @@ def test_on_real_walking_the_hybrid_angle_beats_the_ukf_and_its_dropout_force_th
     for dataset in ('schreiber2019', 'hamner2013'):
         drop = _per_trial(scores, dataset, 'grf_nrmse_dropout')
         assert all(t['hybrid'] < t['ukf'] for t in drop.values())
+
+
+@pytest.mark.slow
+def test_on_real_running_the_hybrids_dropout_force_beats_the_lstm_on_every_run(scores):
+    """Issue 13: inside dropouts the hybrid's F_z at most the LSTM's, here on every run (with the
+    stride memory, docs/hybrid.md, by 1.1 to 3.1 times in bench/hybrid_adaptation.py's protocol;
+    without it too, by less)."""
+    drop = _per_trial(scores, 'hamner2013', 'grf_nrmse_dropout')
+    worse = sorted(bag for bag, t in drop.items() if not t['hybrid'] < t['lstm'])
+    assert len(drop) == 16 and not worse, worse
