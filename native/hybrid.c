@@ -39,7 +39,7 @@ void hybrid_reset(Hybrid *h)
         memory_reset(&h->memory);
         lstm_reset(&h->check_lstm);
     }
-    h->grf_check[0] = h->grf_check[1] = 0.0;
+    error_check_reset(&h->grf_check);
     h->memory_weight = 0.0;
 }
 
@@ -55,6 +55,16 @@ static double sample_dt(Hybrid *h, double stamp)
         return h->p.nominal_dt;
     double dt = stamp - last;
     return (h->p.dt_min <= dt && dt <= h->p.dt_max) ? dt : h->p.nominal_dt;
+}
+
+/* HybridEstimator._valid_gyro: the gyro as the filter validates its range (-gyro_abs_max <= gyro
+ * <= gyro_abs_max, finite); has = 0 if not. */
+static Opt valid_gyro(const Hybrid *h, const Reading *r)
+{
+    const FilterParams *fp = &h->filter.p;
+    Opt gyro = r->gyro;
+    gyro.has = gyro.has && isfinite(gyro.v) && fp->valid_lo[0] <= gyro.v && gyro.v <= fp->valid_hi[0];
+    return gyro;
 }
 
 /* HybridEstimator._check_angle: the LSTM angle's change against the gyro's, high-passed into d;
@@ -83,14 +93,12 @@ static void check_angle(Hybrid *h, double stamp, const Reading *r, double theta,
     }
     double tau = p->theta_check_time_s;
     double decay = exp(-dt / tau);
-    /* the gyro as the filter validates its range: -gyro_abs_max <= gyro <= gyro_abs_max */
-    int gyro_ok = r->gyro.has && isfinite(r->gyro.v)
-                  && fp->valid_lo[0] <= r->gyro.v && r->gyro.v <= fp->valid_hi[0];
-    if (!gyro_ok) {                                         /* nothing to compare with: d decays */
+    Opt gyro = valid_gyro(h, r);
+    if (!gyro.has) {                                        /* nothing to compare with: d decays */
         c->d *= decay;
         return;
     }
-    double d = decay * c->d + (theta - last_theta) - (r->gyro.v - h->filter.core.x[fp->gyro_bias]) * dt;
+    double d = decay * c->d + (theta - last_theta) - (gyro.v - h->filter.core.x[fp->gyro_bias]) * dt;
     double expected = var_v * tau / (tau + p->theta_corr_time_s)
                       + p->theta_error_var * tau / (tau + p->theta_error_time_s)
                       + 0.5 * fp->var_gyro * dt * tau;
@@ -133,14 +141,12 @@ static double fit_grf(Hybrid *h, int sensor_ok, double sensor, double f_lstm, do
     return fitted(h, f_lstm);
 }
 
-/* HybridEstimator._check_grf: the windowed mean square of the check LSTM's F_z error. */
+/* HybridEstimator._check_grf: the check LSTM's F_z against the sensor. */
 static void check_grf(Hybrid *h, double f_check, double sensor, double dt)
 {
     if (h->p.adaptation)
         f_check = fitted(h, f_check);
-    double w = -expm1(-dt / h->p.grf_check_window_s), error = f_check - sensor;
-    h->grf_check[0] += w * (error * error - h->grf_check[0]);
-    h->grf_check[1] += dt;
+    error_check_add(&h->grf_check, f_check - sensor, dt);
 }
 
 /* HybridEstimator._with_memory: the dropout's F_z value and variance with the stride memory's
@@ -148,9 +154,9 @@ static void check_grf(Hybrid *h, double f_check, double sensor, double dt)
 static void with_memory(Hybrid *h, double *z_grf, double *var_grf, int has, double remembered,
                         double var_memory)
 {
-    if (!has || !isfinite(var_memory) || h->grf_check[1] < h->p.grf_check_min_s)
+    double s = error_check_variance(&h->grf_check, h->p.grf_check_min_s);
+    if (!has || !isfinite(var_memory) || !isfinite(s))
         return;
-    double s = h->grf_check[0] / -expm1(-h->grf_check[1] / h->p.grf_check_window_s);
     double w = (s - var_memory) / (s + var_memory);
     if (!(w > 0.0))
         return;
@@ -228,8 +234,7 @@ int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output 
     int has_memory = 0;
     double remembered = 0.0, var_memory = INFINITY;
     if (h->has_memory && isfinite(stamp)) {
-        Opt gyro = r->gyro, knee = r->knee, sensor = {sensor_ok, r->grf_z.v};
-        gyro.has = gyro.has && isfinite(gyro.v) && fp->valid_lo[0] <= gyro.v && gyro.v <= fp->valid_hi[0];
+        Opt gyro = valid_gyro(h, r), knee = r->knee, sensor = {sensor_ok, r->grf_z.v};
         knee.has = knee.has && isfinite(knee.v);
         has_memory = memory_step(&h->memory, stamp, &gyro, &knee, &sensor, dt, &remembered, &var_memory);
     }

@@ -1,4 +1,4 @@
-/* StrideMemory (ankle_estimator/core/stride_memory.py): this person's force curve recalled by the
+/* StrideMemory and ErrorCheck (ankle_estimator/core/stride_memory.py): this person's force curve recalled by the
  * gait phase. Bins of gyro, knee and measured F_z; D(l), the distance of the last window to
  * the window l bins before, kept as a sliding sum per lag; the best lag whose F_z is known,
  * if it explains the window; its F_z as the prediction, checked against the sensor while it
@@ -18,6 +18,25 @@ static long ring(long i, long n)
 {
     long k = i % n;
     return k < 0 ? k + n : k;
+}
+
+void error_check_reset(ErrorCheck *c)
+{
+    c->mean_square = c->seconds = 0.0;
+}
+
+void error_check_add(ErrorCheck *c, double error, double dt)
+{
+    double w = -expm1(-dt / c->window_s);
+    c->mean_square += w * (error * error - c->mean_square);
+    c->seconds += dt;
+}
+
+double error_check_variance(const ErrorCheck *c, double min_s)
+{
+    if (c->seconds < min_s)
+        return INFINITY;
+    return c->mean_square / -expm1(-c->seconds / c->window_s);
 }
 
 int memory_alloc(Memory *m)
@@ -61,7 +80,7 @@ void memory_reset(Memory *m)
     clear_sums(m);
     m->held[0] = m->held[1] = 0.0;
     m->lag = 0;
-    m->check_ms = m->check_s = 0.0;
+    error_check_reset(&m->check);
 }
 
 /* d[l] += sign * |x[a] - x[j(l)]|^2 (both channels) for l in [1, last], j(l) the ring slot of bin
@@ -194,14 +213,10 @@ int memory_step(Memory *m, double stamp, const Opt *gyro, const Opt *knee, const
     if (grf->has) {
         m->sums[2] += grf->v;
         m->counts[2]++;
-        if (has) {
-            double w = -expm1(-dt / m->check_window_s), error = p - grf->v;
-            m->check_ms += w * (error * error - m->check_ms);
-            m->check_s += dt;
-        }
+        if (has)
+            error_check_add(&m->check, p - grf->v, dt);
     }
     *prediction = p;
-    *variance = (!has || m->check_s < m->check_min_s) ? INFINITY
-                : m->check_ms / -expm1(-m->check_s / m->check_window_s);
+    *variance = has ? error_check_variance(&m->check, m->check_min_s) : INFINITY;
     return has;
 }

@@ -58,10 +58,10 @@ static const Field HYBRID_DOUBLES[] = {
     HP(theta_offset_rad), HP(min_variance_theta), HP(min_variance_grf_bw), HP(nominal_dt),
     HP(dt_min), HP(dt_max), HP(theta_check_time_s), HP(theta_check_window_s), HP(theta_check_start_s),
     HP(theta_r_scale_max), HP(theta_error_var), HP(theta_error_time_s),
-    HP(grf_fit_window_s), HP(grf_fit_prior_s), HP(grf_fit_mean_bw), HP(grf_check_window_s),
-    HP(grf_check_min_s)};
+    HP(grf_fit_window_s), HP(grf_fit_prior_s), HP(grf_fit_mean_bw), HP(grf_check_min_s)};
 #define MD(name) {"memory_" #name, offsetof(Memory, name)}
-static const Field MEMORY_DOUBLES[] = {MD(bin_s), MD(match_ratio), MD(check_window_s), MD(check_min_s)};
+static const Field MEMORY_DOUBLES[] = {MD(bin_s), MD(match_ratio), MD(check_min_s),
+                                       {"memory_check_window_s", offsetof(Memory, check.window_s)}};
 #define COUNT(table) ((int)(sizeof(table) / sizeof(table[0])))
 
 static PyObject *spec_item(PyObject *spec, const char *key)
@@ -336,21 +336,31 @@ static int parse_lstm(PyObject *spec, Lstm *l)
     return 0;
 }
 
+/* spec[key] into *out: a dict, or None (*out = NULL) where `optional`; else a TypeError naming it. */
+static int spec_dict(PyObject *spec, const char *key, int optional, PyObject **out)
+{
+    PyObject *value = spec_item(spec, key);
+    if (value == NULL)
+        return -1;
+    *out = (optional && value == Py_None) ? NULL : value;
+    if (*out != NULL && !PyDict_Check(*out)) {
+        PyErr_Format(PyExc_TypeError, "native estimator: %s must be a dict%s", key, optional ? " or None" : "");
+        return -1;
+    }
+    return 0;
+}
+
 /* The stride memory ("memory": None, or a dict of its sizes and numbers) and the F_z check's
  * LSTM ("grf_check_lstm"). */
 static int parse_memory(PyObject *spec, Hybrid *h)
 {
-    PyObject *memory = spec_item(spec, "memory");
-    if (memory == NULL)
+    PyObject *memory, *check;
+    if (spec_dict(spec, "memory", 1, &memory) < 0)
         return -1;
-    h->has_memory = memory != Py_None;
+    h->has_memory = memory != NULL;
     if (!h->has_memory)
         return 0;
     Memory *m = &h->memory;
-    if (!PyDict_Check(memory)) {
-        PyErr_SetString(PyExc_TypeError, "native estimator: memory must be a dict or None");
-        return -1;
-    }
     if (read_fields(memory, MEMORY_DOUBLES, COUNT(MEMORY_DOUBLES), m) < 0
         || spec_long(memory, "memory_window", 2, 1000000, &m->window) < 0
         || spec_long(memory, "memory_lags", 2, 10000000, &m->lags) < 0
@@ -361,14 +371,7 @@ static int parse_memory(PyObject *spec, Hybrid *h)
         PyErr_NoMemory();
         return -1;
     }
-    PyObject *check = spec_item(spec, "grf_check_lstm");
-    if (check == NULL)
-        return -1;
-    if (!PyDict_Check(check)) {
-        PyErr_SetString(PyExc_TypeError, "native estimator: grf_check_lstm must be a dict");
-        return -1;
-    }
-    return parse_lstm(check, &h->check_lstm);
+    return (spec_dict(spec, "grf_check_lstm", 0, &check) < 0) ? -1 : parse_lstm(check, &h->check_lstm);
 }
 
 static int parse_hybrid(PyObject *spec, Hybrid *h)
@@ -381,17 +384,14 @@ static int parse_hybrid(PyObject *spec, Hybrid *h)
     if (parse_lstm(spec, &h->lstm) < 0 || read_fields(spec, HYBRID_DOUBLES, COUNT(HYBRID_DOUBLES), p) < 0
         || spec_doubles(spec, "q_dropout", p->q_dropout, h->filter.p.n) < 0
         || spec_int(spec, "adaptation", 0, 1, &p->adaptation) < 0
-        || spec_int(spec, "theta_error", 0, h->filter.p.n - 1, &p->theta_error) < 0)
+        || spec_int(spec, "theta_error", 0, h->filter.p.n - 1, &p->theta_error) < 0
+        || spec_double(spec, "grf_check_window_s", &h->grf_check.window_s) < 0)
         return -1;
-    PyObject *grf = spec_item(spec, "grf_lstm");
-    if (grf == NULL)
+    PyObject *grf;
+    if (spec_dict(spec, "grf_lstm", 1, &grf) < 0)
         return -1;
-    h->has_grf_lstm = grf != Py_None;
+    h->has_grf_lstm = grf != NULL;
     if (h->has_grf_lstm) {
-        if (!PyDict_Check(grf)) {
-            PyErr_SetString(PyExc_TypeError, "native estimator: grf_lstm must be a dict or None");
-            return -1;
-        }
         if (parse_lstm(grf, &h->grf_lstm) < 0)
             return -1;
         if (h->grf_lstm.features.emg_size != h->lstm.features.emg_size) {

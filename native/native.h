@@ -222,9 +222,19 @@ void lstm_reset(Lstm *l);
 void lstm_step(Lstm *l, double stamp, const Reading *r, double body_mass_kg, LstmEstimate *out);
 
 /* ------------------------------------------------------------------ memory.c */
+/* ErrorCheck (stride_memory.py): a prediction's windowed mean square error against a sensor. */
+typedef struct {
+    double window_s, mean_square, seconds;
+} ErrorCheck;
+
+void error_check_reset(ErrorCheck *c);
+void error_check_add(ErrorCheck *c, double error, double dt);
+/* The mean square with its window's weight divided out; INFINITY before min_s of checking. */
+double error_check_variance(const ErrorCheck *c, double min_s);
+
 /* StrideMemory: bins of (scaled gyro, knee) and measured F_z in rings of `size` bins, D(l) per lag. */
 typedef struct {
-    double bin_s, match_ratio, check_window_s, check_min_s;
+    double bin_s, match_ratio, check_min_s;
     long window, lags, min_lag, size;           /* in bins, as the Python object computed them */
     double *x;                                  /* size x 2: scaled gyro and knee per bin */
     double *f;                                  /* size: mean measured F_z per bin [N], NaN if none */
@@ -237,7 +247,7 @@ typedef struct {
     long counts[3];
     double held[2];                             /* the last bin's channels */
     long lag;                                   /* l* of the newest bin, 0: no match */
-    double check_ms, check_s;                   /* the check against the sensor */
+    ErrorCheck check;                           /* the predictions against the sensor */
 } Memory;
 
 int memory_alloc(Memory *m);
@@ -262,7 +272,7 @@ typedef struct {
     double theta_check_time_s, theta_check_window_s, theta_check_start_s;
     double theta_r_scale_max, theta_error_var, theta_error_time_s;   /* e: sigma_e^2, T_e */
     double grf_fit_window_s, grf_fit_prior_s, grf_fit_mean_bw;
-    double grf_check_window_s, grf_check_min_s;   /* the LSTM's F_z check without the sensor */
+    double grf_check_min_s;                     /* the LSTM's F_z check without the sensor */
 } HybridParams;
 
 /* The angle check's state (HybridEstimator._check_*): the last sample it took, the high-passed
@@ -286,7 +296,7 @@ typedef struct {
     int has_memory;                 /* the stride memory and the LSTM's F_z check are on */
     Memory memory;
     Lstm check_lstm;                /* the F_z LSTM stepped without the force sensor */
-    double grf_check[2];            /* its error's windowed mean square [N^2], seconds checked */
+    ErrorCheck grf_check;           /* its F_z against the sensor */
     double memory_weight;           /* the memory's weight in the last F_z pseudo-measurement */
 } Hybrid;
 

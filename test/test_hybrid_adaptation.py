@@ -155,13 +155,17 @@ def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subj
     assert err['on'] <= 0.36 * err['ukf']        # measured 0.27 (UKF 42.4 %), 0.26 (37.0 %)
 
 
-def _exaggerated_walk():
+def beyond_the_cohort():
     """A subject whose gait varies beyond the simulated cohort's (the LSTM disagrees with the
-    gyro: the angle check raises R), heavier than the prior mass (the F_z scale fit works in the
-    early dropout), with every fault of test_native."""
-    subject = replace(get_subject(2, seed=3000, mass_kg=90.0), ankle_rom_scale=1.45, pushoff_shift=0.04,
-                      stance_offset=-0.04, knee_scale=0.65, emg_gains=(2.2, 0.4, 2.2, 0.4))
-    trial = simulate_trial(subject, 'walk', 4.5, 8.0, 200.0, seed=5,
+    gyro: the angle check raises R), heavier than the prior mass."""
+    return replace(get_subject(2, seed=3000, mass_kg=90.0), ankle_rom_scale=1.45, pushoff_shift=0.04,
+                   stance_offset=-0.04, knee_scale=0.65, emg_gains=(2.2, 0.4, 2.2, 0.4))
+
+
+def _exaggerated_walk():
+    """:func:`beyond_the_cohort` walking (the F_z scale fit works in the early dropout), with
+    every fault of test_native."""
+    trial = simulate_trial(beyond_the_cohort(), 'walk', 4.5, 8.0, 200.0, seed=5,
                            faults=Faults(dropout_windows=[(1.5, 2.5), (4.0, 4.8)]))
     return measurements_from_trial(trial)
 

@@ -9,7 +9,6 @@ weight and F_z is no worse; it changes nothing while the sensor works or where t
 stride before the dropout; Python and C agree with it at work.
 Bounds are about 1.3x the measured values (measured in comments)."""
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -23,6 +22,7 @@ from ankle_sim.sensors import Faults
 from ankle_sim.simulate import simulate_trial
 
 from conftest import SUITE_COHORT_SEED
+from test_hybrid_adaptation import beyond_the_cohort
 from test_native import hybrid_pair, run_both
 
 RATE_HZ = 200.0
@@ -116,9 +116,7 @@ def _hybrid(ms, input_case='IV', **config):
 def _beyond_the_cohort(task, speed):
     """A subject whose gait varies beyond the simulated cohort's (test_hybrid_adaptation's: the
     LSTM does not fit them, as on real people), 14 s, the force sensor out at 9-12 s."""
-    subject = replace(get_subject(2, seed=3000, mass_kg=90.0), ankle_rom_scale=1.45, pushoff_shift=0.04,
-                      stance_offset=-0.04, knee_scale=0.65, emg_gains=(2.2, 0.4, 2.2, 0.4))
-    trial = simulate_trial(subject, task, speed, 14.0, RATE_HZ, seed=5,
+    trial = simulate_trial(beyond_the_cohort(), task, speed, 14.0, RATE_HZ, seed=5,
                            faults=Faults(dropout_windows=[(9.0, 12.0)]))
     return trial, measurements_from_trial(trial)
 

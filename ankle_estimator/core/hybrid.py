@@ -75,7 +75,7 @@ from ankle_estimator.core.filters.model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, 
 from ankle_estimator.interface import Estimate, Measurement
 from ankle_estimator.core.lstm.infer import LSTMEstimator
 from ankle_estimator.core.lstm.io import LSTMModel, default_model_path, load_model
-from ankle_estimator.core.stride_memory import StrideMemory
+from ankle_estimator.core.stride_memory import ErrorCheck, StrideMemory
 
 
 #: The sample interval [s] the variance inflation assumes when the real one is unknown or absurd,
@@ -225,6 +225,7 @@ class HybridEstimator:
             raise ValueError(f'{self.grf_lstm.model.path}: the F_z model is for input case '
                              f'{self.grf_lstm.model.case}, not input case {case}')
         self.memory = self.grf_check_lstm = None
+        self._grf_check = ErrorCheck(self.cfg.grf_check_window_s)
         if self.cfg.stride_memory:
             cfg = self.cfg
             self.memory = StrideMemory(cfg.memory_bin_s, cfg.memory_window_s, cfg.memory_length_s,
@@ -252,12 +253,12 @@ class HybridEstimator:
         # the F_z scale fit: windowed means of the LSTM's x [BW] and the sensor's y [prior
         # body weights]
         self._grf_sums = [0.0, 0.0]
-        # the stride memory and the LSTM's F_z check: mean square of the check's error [N^2],
-        # seconds checked; the memory's weight in the last F_z pseudo-measurement
+        # the stride memory, the LSTM's F_z check, the memory's weight in the last F_z
+        # pseudo-measurement
         if self.memory is not None:
             self.memory.reset()
             self.grf_check_lstm.reset()
-        self._grf_check = [0.0, 0.0]
+        self._grf_check.reset()
         self._memory_weight = 0.0
 
     @property
@@ -323,25 +324,26 @@ class HybridEstimator:
         grf, (lo, hi) = m.grf_z, self.ukf.cfg.grf_valid_n
         return float(grf) if grf is not None and math.isfinite(grf) and lo <= grf <= hi else None
 
+    def _valid_gyro(self, m: Measurement) -> Optional[float]:
+        """The gyro rate [rad/s] if it is a value the filter takes (finite, in range), else None."""
+        gyro, limit = m.gyro_y, self.ukf.cfg.gyro_abs_max
+        if gyro is None:
+            return None
+        gyro = float(gyro)
+        return gyro if math.isfinite(gyro) and -limit <= gyro <= limit else None
+
     def _remember(self, m: Measurement, sensor: Optional[float], dt: float) -> tuple:
         """The stride memory's step: (its F_z prediction [N] or None, its variance [N^2])."""
-        gyro, knee = m.gyro_y, m.knee
-        limit = self.ukf.cfg.gyro_abs_max
-        gyro = float(gyro) if gyro is not None and math.isfinite(gyro) and -limit <= gyro <= limit else None
+        knee = m.knee
         knee = float(knee) if knee is not None and math.isfinite(knee) else None
-        return self.memory.step(m.stamp, gyro, knee, sensor, dt)
+        return self.memory.step(m.stamp, self._valid_gyro(m), knee, sensor, dt)
 
     def _check_grf(self, f_check: float, sensor: float, dt: float) -> None:
         """The LSTM's F_z check: its F_z stepped without the force sensor (``grf_check_lstm``,
-        scaled as the F_z pseudo-measurement is), against the sensor's ``sensor`` [N]; a
-        windowed mean square (``grf_check_window_s``) of the error."""
+        scaled as the F_z pseudo-measurement is), against the sensor's ``sensor`` [N]."""
         if self.cfg.noise_adaptation:
             f_check = self._fitted(f_check)
-        check = self._grf_check
-        w = -math.expm1(-dt / self.cfg.grf_check_window_s)
-        error = f_check - sensor
-        check[0] += w * (error * error - check[0])
-        check[1] += dt
+        self._grf_check.add(f_check - sensor, dt)
 
     def _with_memory(self, z_grf: float, var_grf: float, remembered: Optional[float],
                      var_memory: float) -> tuple:
@@ -352,10 +354,9 @@ class HybridEstimator:
         w = (s - v) / (s + v) where v < s (0 where not; the inverse-variance weight s / (s + v)
         less v / (s + v): the closer the two, the less a noisy check decides), and the
         LSTM's variance times 1 - w."""
-        check = self._grf_check
-        if remembered is None or not math.isfinite(var_memory) or check[1] < self.cfg.grf_check_min_s:
+        s = self._grf_check.variance(self.cfg.grf_check_min_s)
+        if remembered is None or not math.isfinite(var_memory) or not math.isfinite(s):
             return z_grf, var_grf
-        s = check[0] / -math.expm1(-check[1] / self.cfg.grf_check_window_s)
         w = (s - var_memory) / (s + var_memory)
         if not w > 0.0:
             return z_grf, var_grf
@@ -385,11 +386,7 @@ class HybridEstimator:
             return
         tau = cfg.theta_check_time_s
         decay = math.exp(-dt / tau)
-        gyro = m.gyro_y
-        if gyro is not None:
-            gyro = float(gyro)
-            if not (math.isfinite(gyro) and -fcfg.gyro_abs_max <= gyro <= fcfg.gyro_abs_max):
-                gyro = None
+        gyro = self._valid_gyro(m)
         if gyro is None:                                 # nothing to compare with: d decays
             self._check_d *= decay
             return

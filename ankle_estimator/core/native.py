@@ -218,7 +218,7 @@ def _hybrid_spec(hybrid) -> dict:
 def _memory_spec(memory) -> dict:
     """The sizes (in bins, as the Python StrideMemory computed them) and numbers of a stride memory."""
     return {'memory_bin_s': memory.bin_s, 'memory_match_ratio': memory.match_ratio,
-            'memory_check_window_s': memory.check_window_s, 'memory_check_min_s': memory.check_min_s,
+            'memory_check_window_s': memory.check.window_s, 'memory_check_min_s': memory.check_min_s,
             'memory_window': memory.window, 'memory_lags': memory.lags,
             'memory_min_lag': memory.min_lag, 'memory_size': memory.size}
 

@@ -34,6 +34,33 @@ KNEE_SCALE = 0.25
 MAX_EMPTY_BINS = 10
 
 
+class ErrorCheck:
+    """A prediction's error against a sensor: the windowed mean square of the errors seen
+    (``window_s`` [s]) and the seconds checked. The stride memory checks itself with one, the
+    hybrid the LSTM's F_z without the sensor with another."""
+
+    def __init__(self, window_s: float):
+        self.window_s = window_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.mean_square = 0.0
+        self.seconds = 0.0
+
+    def add(self, error: float, dt: float) -> None:
+        """One error [N] over ``dt`` [s]."""
+        w = -math.expm1(-dt / self.window_s)
+        self.mean_square += w * (error * error - self.mean_square)
+        self.seconds += dt
+
+    def variance(self, min_s: float) -> float:
+        """The mean square, its window's weight so far divided out [N^2]; ``inf`` before ``min_s``
+        [s] of checking."""
+        if self.seconds < min_s:
+            return math.inf
+        return self.mean_square / -math.expm1(-self.seconds / self.window_s)
+
+
 class StrideMemory:
     """See the module docstring. Times in seconds, forces in newtons."""
 
@@ -45,7 +72,9 @@ class StrideMemory:
         self.lags = max(int(round(length_s / bin_s)), 2)            # lags 1 .. lags
         self.min_lag = min(max(int(round(min_lag_s / bin_s)), 2), self.lags)
         self.size = self.lags + self.window + 1                     # ring of bins
-        self.match_ratio, self.check_window_s, self.check_min_s = match_ratio, check_window_s, check_min_s
+        self.match_ratio, self.check_min_s = match_ratio, check_min_s
+        self.check = ErrorCheck(check_window_s)
+        self._all_lags = np.arange(1, self.lags + 1)
         self.reset()
 
     def reset(self) -> None:
@@ -59,8 +88,7 @@ class StrideMemory:
         self._sums = [0.0, 0, 0.0, 0, 0.0, 0]       # gyro sum, n; knee sum, n; F_z sum, n
         self._held = [0.0, 0.0]                     # the last bin's channels (held when missing)
         self._lag: Optional[int] = None             # l* of the newest bin, None: no match
-        self._check_ms = 0.0
-        self._check_s = 0.0
+        self.check.reset()
 
     @property
     def lag_s(self) -> Optional[float]:
@@ -94,13 +122,10 @@ class StrideMemory:
             s[4] += grf
             s[5] += 1
             if prediction is not None:
-                w = -math.expm1(-dt / self.check_window_s)
-                error = prediction - grf
-                self._check_ms += w * (error * error - self._check_ms)
-                self._check_s += dt
-        if prediction is None or self._check_s < self.check_min_s:
-            return prediction, math.inf
-        return prediction, self._check_ms / -math.expm1(-self._check_s / self.check_window_s)
+                self.check.add(prediction - grf, dt)
+        if prediction is None:
+            return None, math.inf
+        return prediction, self.check.variance(self.check_min_s)
 
     def _close_bin(self) -> None:
         """The open bin's means into the ring (channels held where it has none), D(l) slid by
@@ -115,7 +140,7 @@ class StrideMemory:
         self._f[i % size] = s[4] / s[5] if s[5] else math.nan
         self._sums = [0.0, 0, 0.0, 0, 0.0, 0]
         self._bins += 1
-        lags = np.arange(1, self.lags + 1)
+        lags = self._all_lags
         x, d = self._x, self._d
         new = _distances(x[i % size], x[(i - lags) % size], lags <= i)
         old = _distances(x[(i - self.window) % size], x[(i - self.window - lags) % size],
