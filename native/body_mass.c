@@ -16,13 +16,14 @@ void body_mass_reset(BodyMass *m)
 {
     m->value = m->fixed ? m->fixed_kg : m->prior_kg;
     m->count = 0;
+    m->converged = 0;
     m->last_swing = -INFINITY;
 }
 
 /* 'prior': not given and not yet converged (BodyMassEstimator.source). */
 int body_mass_is_prior(const BodyMass *m)
 {
-    return !m->fixed && m->count < m->min_samples;
+    return !m->fixed && !m->converged;
 }
 
 /* np.histogram(ratios, np.arange(20.0, 200.5, 0.5)): bin i holds edges[i] <= r < edges[i+1],
@@ -69,28 +70,41 @@ static int compare_doubles(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
-/* np.median of the ratios within NEAR_KG of `mode` (sorted in `scratch`), or `mode` if none. */
-static double median_near(const double *ratios, long n, double mode, double *scratch)
+/* np.median of the ratios within NEAR_KG of `mode` (sorted in `scratch`), or `mode` if none;
+ * their number into *size. */
+static double median_near(const double *ratios, long n, double mode, double *scratch, long *size)
 {
     long k = 0;
     for (long i = 0; i < n; i++)
         if (fabs(ratios[i] - mode) <= NEAR_KG)
             scratch[k++] = ratios[i];
+    *size = k;
     if (k == 0)
         return mode;
     qsort(scratch, (size_t)k, sizeof(double), compare_doubles);
     return (k % 2) ? scratch[k / 2] : (scratch[k / 2 - 1] + scratch[k / 2]) / 2.0;
 }
 
-static double cluster_centre(const double *ratios, long n, double previous, double *scratch)
+/* BodyMassEstimator._cluster: the cluster's centre [kg] and size; 0, or -1 if no ratio is in
+ * 20-200 kg. */
+static int cluster(const double *ratios, long n, double *scratch, double *centre, long *size)
 {
     long counts[HIST_BINS];
     if (histogram(ratios, n, counts) == 0)
-        return previous;
+        return -1;
     int peak = smoothed_peak(counts);
     double lower = HIST_LO_KG + peak / HIST_BINS_PER_KG;
     double upper = HIST_LO_KG + (peak + 1) / HIST_BINS_PER_KG;
-    return median_near(ratios, n, 0.5 * (lower + upper), scratch);
+    *centre = median_near(ratios, n, 0.5 * (lower + upper), scratch, size);
+    return 0;
+}
+
+static long count_above(const double *ratios, long n, double limit)
+{
+    long k = 0;
+    for (long i = 0; i < n; i++)
+        k += ratios[i] > limit;
+    return k;
 }
 
 /* BodyMassEstimator.add: one pair of valid readings (force [N], specific force [m/s^2]). */
@@ -105,7 +119,17 @@ void body_mass_add(BodyMass *m, double grf_z, double acc_z, double stamp)
         return;
     m->ratios[m->count % m->window] = grf_z / acc_z;
     m->count++;
-    if (m->count >= m->min_samples && m->count % m->every == 0)
-        m->value = cluster_centre(m->ratios, m->count < m->window ? m->count : m->window, m->value,
-                                  m->scratch);
+    long every = m->converged ? m->every : m->search_every;
+    if (m->count < m->min_samples || m->count % every != 0)
+        return;
+    long n = m->count < m->window ? m->count : m->window, size;
+    double centre;
+    if (cluster(m->ratios, n, m->scratch, &centre, &size) < 0)
+        return;
+    if (m->converged)
+        m->value = centre;
+    else if (size >= m->cluster_min && count_above(m->ratios, n, centre + NEAR_KG) <= m->above_share * n) {
+        m->value = centre;
+        m->converged = 1;
+    }
 }

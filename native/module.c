@@ -49,7 +49,7 @@ static const Field FILTER_DOUBLES[] = {
     FP(max_backstep_s), FP(max_gap_s), FP(q_adapt_time_s), FP(q_adapt_max)};
 #define BM(name) {"mass_" #name, offsetof(BodyMass, name)}
 static const Field MASS_DOUBLES[] = {BM(prior_kg), BM(stride_s), BM(min_acc), BM(min_force_n),
-                                     BM(swing_share), BM(g)};
+                                     BM(swing_share), BM(above_share), BM(g)};
 #define LS(name) {#name, offsetof(Lstm, name)}
 static const Field LSTM_DOUBLES[] = {LS(logvar_min), LS(logvar_max), LS(rate_hz), LS(max_gap_s)};
 #define HP(name) {#name, offsetof(HybridParams, name)}
@@ -215,7 +215,9 @@ static int parse_mass(PyObject *spec, BodyMass *m)
         return -1;
     if (spec_long(spec, "mass_window", 1, 1L << 24, &m->window) < 0
         || spec_long(spec, "mass_min_samples", 0, LONG_MAX, &m->min_samples) < 0
-        || spec_long(spec, "mass_every", 1, LONG_MAX, &m->every) < 0)
+        || spec_long(spec, "mass_every", 1, LONG_MAX, &m->every) < 0
+        || spec_long(spec, "mass_cluster_min", 0, LONG_MAX, &m->cluster_min) < 0
+        || spec_long(spec, "mass_search_every", 1, LONG_MAX, &m->search_every) < 0)
         return -1;
     m->ratios = calloc((size_t)m->window, sizeof(double));
     m->scratch = calloc((size_t)m->window, sizeof(double));

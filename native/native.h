@@ -58,8 +58,9 @@ enum Count { C_STEPS, C_RESETS, C_TIME_BACKWARD, C_TIME_GAPS, C_BAD_STAMPS, C_DU
 typedef struct {
     int fixed;                      /* 1: the mass was given (never estimated) */
     double fixed_kg, prior_kg, value;
-    long window, min_samples, every, count;
-    double stride_s, min_acc, min_force_n, swing_share, g;
+    long window, min_samples, every, cluster_min, search_every, count;
+    int converged;                  /* the single-support cluster was found (source 'estimated') */
+    double stride_s, min_acc, min_force_n, swing_share, above_share, g;
     double last_swing;              /* stamp of the last unloaded sample, -inf if none */
     double *ratios;                 /* ring buffer of F_z / acc_z, `window` long */
     double *scratch;                /* `window` doubles for the median */

@@ -57,3 +57,40 @@ def test_absurd_ratios_are_ignored():
         est.add(0.0, G, i * 0.005)                       # swing
         est.add(5000.0, 0.6 * G, i * 0.005 + 0.001)     # ratio 850 kg: outside 20-200 kg
     assert est.value == 70.0 and np.isfinite(est.value)
+
+
+def _first_stance(trial):
+    """Samples of the trial up to the end of its first whole stance after a swing."""
+    loaded = trial.grf_z > 0.05 * trial.body_mass_kg * G
+    swing = np.flatnonzero(~loaded)
+    start = swing[0]
+    stance = start + np.flatnonzero(loaded[start:])[0]
+    end = stance + np.flatnonzero(~loaded[stance:])[0]
+    return end
+
+
+def test_one_stance_is_enough(walk):
+    """A lab walkway gives one stance on the force plate before a dropout: its single support
+    (the cluster) sets the mass, not the prior."""
+    est = BodyMassEstimator(None, prior_kg=90.0)
+    end = _first_stance(walk)
+    for i in range(end):
+        est.add(float(walk.grf_z[i]), float(walk.acc_z[i]), float(walk.stamp[i]))
+    assert est.source == 'estimated'
+    assert est.value == pytest.approx(walk.body_mass_kg, rel=0.02)
+
+
+def test_a_cluster_below_single_support_is_not_the_mass():
+    """Single support is the top of the ratios: a cluster with many ratios above it (e.g. a
+    slow walk's long, even double support) does not converge the estimate."""
+    est = BodyMassEstimator(None, prior_kg=70.0)
+    est.add(0.0, G, 0.0)                                 # a swing: stepping
+    t = iter(0.01 + 0.005 * np.arange(200))
+    for share in np.linspace(0.5, 0.8, 20):              # loading: spread ratios, no cluster
+        est.add(share * 80.0 * G, G, next(t))
+    for _ in range(30):                                  # 40 % of 80 kg on this leg, held
+        est.add(0.4 * 80.0 * G, G, next(t))
+    assert (est.source, est.value) == ('prior', 70.0)
+    for _ in range(40):                                  # single support: the cluster at 80 kg
+        est.add(80.0 * G, G, next(t))
+    assert est.source == 'estimated' and est.value == pytest.approx(80.0)

@@ -163,7 +163,8 @@ def _filter_spec(ukf: UnscentedKalmanFilterEstimator) -> dict:
         'mass_fixed_kg': mass.fixed, 'mass_prior_kg': mass.prior_kg, 'mass_window': mass.window,
         'mass_min_samples': mass.min_samples, 'mass_every': mass.every, 'mass_stride_s': mass.stride_s,
         'mass_min_acc': mass.MIN_ACC, 'mass_min_force_n': mass.MIN_FORCE_N,
-        'mass_swing_share': mass.SWING_SHARE, 'mass_g': G,
+        'mass_swing_share': mass.SWING_SHARE, 'mass_above_share': mass.ABOVE_SHARE,
+        'mass_cluster_min': mass.cluster_min, 'mass_search_every': mass.search_every, 'mass_g': G,
     }
 
 
