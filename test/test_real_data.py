@@ -45,12 +45,12 @@ def _per_trial(scores, dataset, metric):
 
 # (dataset, estimator, metric): measured mean [%] (bench/real_data.py, table (a), 2026-12-18)
 MEASURED = {
-    ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.79,   # 1.89 before Q of e followed the check
+    ('schreiber2019', 'hybrid', 'ankle_nrmse_offset_free'): 1.78,   # 1.89 before Q of e followed the check
     ('schreiber2019', 'ukf', 'ankle_nrmse_offset_free'): 2.97,
-    ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 7.30,
-    ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.49,      # 2.68 before
+    ('schreiber2019', 'hybrid', 'grf_nrmse_dropout'): 6.00,         # 7.30 before the body mass converged from one stance
+    ('hamner2013', 'hybrid', 'ankle_nrmse_offset_free'): 2.48,      # 2.68 before
     ('hamner2013', 'ukf', 'ankle_nrmse_offset_free'): 3.07,
-    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 3.57,            # 6.16 before the stride memory
+    ('hamner2013', 'hybrid', 'grf_nrmse_dropout'): 3.09,            # 6.16 before the stride memory, 3.57 before the body mass
 }
 
 
@@ -75,8 +75,7 @@ def test_on_real_walking_the_hybrid_angle_beats_the_ukf_and_its_dropout_force_th
 @pytest.mark.slow
 def test_on_real_running_the_hybrids_dropout_force_beats_the_lstm_on_every_run(scores):
     """Issue 13: inside dropouts the hybrid's F_z at most the LSTM's, here on every run (with the
-    stride memory, docs/hybrid.md, by 1.1 to 3.1 times in bench/hybrid_adaptation.py's protocol;
-    without it too, by less)."""
+    stride memory, docs/hybrid.md: by 1.4 to 4.2 times at this protocol, 2026-12-18)."""
     drop = _per_trial(scores, 'hamner2013', 'grf_nrmse_dropout')
     worse = sorted(bag for bag, t in drop.items() if not t['hybrid'] < t['lstm'])
     assert len(drop) == 16 and not worse, worse
