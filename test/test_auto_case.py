@@ -189,13 +189,15 @@ def test_auto_picks_imu_grf_and_bridges_the_outage_with_the_imu_only_path(walk, 
     assert errors['auto'] <= errors['imu_only'], errors
 
 
-def test_by_default_a_5_s_outage_stays_in_the_richer_case_and_beats_switching(walk, replays):
+def test_by_default_a_5_s_outage_stays_in_the_richer_case_and_does_as_well_as_switching(walk, replays):
     """The default case_switch_s (5 s) leaves a 5 s force-sensor outage to imu_grf's LSTM: no
-    switch, and F_z in the second half at most the switching run's (measured 1.95 vs 3.05 %)."""
+    switch, and F_z in the second half about the switching run's (measured 1.31 vs 1.28 %; 1.95
+    vs 3.05 % before the body mass converged from the first stance, when the switched-to
+    estimator started from the prior mass)."""
     default = replays['auto_default']
     assert len(default['case_log']) == 1 and 'input case imu_grf' in default['case_log'][0]
     errors = {case: second_half_fz(replays[case], walk) for case in ('auto_default', 'auto')}
-    assert errors['auto_default'] <= errors['auto'], errors
+    assert errors['auto_default'] <= 1.1 * errors['auto'], errors
 
 
 def test_an_explicit_input_case_pins_it(replays):

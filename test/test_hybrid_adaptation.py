@@ -137,12 +137,11 @@ def test_after_a_calibration_the_slow_errors_q_stays_as_modelled():
     assert all(q.ndim == 0 and q == 1.0 for _, _, q in seen)
 
 
-@pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])
-def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subject, mass):
-    """Dropout at 2-4 s, before the body mass estimate has converged: the LSTM's F_z is in the
-    prior's body weights (its training cohort's mean, ~65 kg); the scale fit to the force sensor
-    from the first 2 s gives this user's."""
-    trial, ms = _walk(subject, 3.0 if subject == 0 else 4.0, 8.0, seed=31, dropouts=((2.0, 4.0),), mass_kg=mass)
+def _early_dropout_errors(subject, mass, start_s):
+    """F_z NRMSE [%] inside a 2 s force dropout from ``start_s`` of a walk of a heavy user, per
+    estimator, and the hybrid's body mass source when the dropout starts."""
+    trial, ms = _walk(subject, 3.0 if subject == 0 else 4.0, 8.0, seed=31,
+                      dropouts=((start_s, start_s + 2.0),), mass_kg=mass)
     drop = ~trial.grf_published
     err = {}
     for label, estimator in (('ukf', make_estimator('ukf')), ('lstm', make_estimator('lstm')),
@@ -150,9 +149,33 @@ def test_f_z_in_an_early_dropout_of_a_heavy_user_beats_the_lstm_and_the_ukf(subj
                              ('on', make_estimator('hybrid', **NO_MEMORY))):
         x, _ = _run(estimator, ms)
         err[label] = metrics.nrmse_pct(trial.grf_z_true, x[:, 1], drop)
-    assert err['off'] > 0.85 * err['lstm']       # measured 0.95 (17.6 vs 18.5 %), 0.96 (15.6 vs 16.3 %)
-    assert err['on'] <= 0.80 * err['lstm']       # measured 0.63 (11.6 %), 0.60 (9.8 %)
-    assert err['on'] <= 0.36 * err['ukf']        # measured 0.27 (UKF 42.4 %), 0.26 (37.0 %)
+    hybrid = make_estimator('hybrid', backend='python', **NO_MEMORY)
+    for m in ms[:int(np.argmax(drop))]:
+        hybrid.step(m)
+    return err, hybrid.ukf.mass.source
+
+
+@pytest.mark.parametrize('subject, mass, start_s, ratio', [(0, 92.0, 0.8, 0.85), (3, 95.0, 1.0, 0.69)])
+def test_f_z_in_a_dropout_before_the_mass_is_known_beats_the_lstm_and_the_ukf(subject, mass, start_s, ratio):
+    """A dropout within the first stride, before the body mass estimate has its single-support
+    cluster: the LSTM's F_z is in the prior's body weights (its training cohort's mean, ~65 kg);
+    the scale fit to the force sensor's first stance gives this user's, in part."""
+    err, source = _early_dropout_errors(subject, mass, start_s)
+    assert source == 'prior'
+    assert err['off'] > 0.9 * err['lstm']           # measured 0.96, 0.97 (17.3 vs 18.1 %, 17.5 vs 18.1 %)
+    assert err['on'] <= (ratio + 0.07) * err['lstm']   # measured `ratio` (15.4 %, 12.4 %)
+    assert err['on'] <= 0.5 * err['ukf']            # measured 0.37, 0.32 (UKF 42.1 %, 39.5 %)
+
+
+@pytest.mark.parametrize('subject, mass', [(0, 92.0), (3, 95.0)])
+def test_f_z_in_a_dropout_after_the_first_stances_has_the_users_mass(subject, mass):
+    """A dropout at 2-4 s: the body mass has converged from the first stances' single support
+    (until 2026-12-18 it waited for 200 loaded samples, and the LSTM's F_z here was 18.5 and
+    16.3 % off instead of 2.4 and 1.4)."""
+    err, source = _early_dropout_errors(subject, mass, 2.0)
+    assert source == 'estimated'
+    assert err['on'] <= 1.3 * (2.35 if subject == 0 else 1.38)      # measured 2.35, 1.38 %
+    assert err['on'] <= 1.05 * err['lstm'] and err['on'] <= 0.1 * err['ukf']   # LSTM 2.40, 1.36 %
 
 
 def beyond_the_cohort():
@@ -178,7 +201,8 @@ def test_native_equals_python_with_the_adaptation_at_work():
         reference.step(m)
         scales.append(reference.adaptation['theta_r_scale'])
         gains.append(reference.adaptation['grf_gain'])
-    assert max(scales) > 8.0 and max(abs(g - 1.0) for g in gains) > 0.1      # measured 14.7, 0.173
+    # measured 11.1, 0.070 (14.7, 0.173 before the body mass converged from the first stance)
+    assert max(scales) > 8.0 and max(abs(g - 1.0) for g in gains) > 0.05
     run_both(*hybrid_pair(), ms)
     run_both(*hybrid_pair(), everything(ms))
     native = make_estimator('hybrid')
