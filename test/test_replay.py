@@ -220,6 +220,26 @@ def test_deterministic(own_bag, baseline, tmp_path):
         [(log, m) for log, m in baseline[DIAGNOSTICS_TOPIC]]
 
 
+def test_the_command_pauses_the_garbage_collector_and_restores_it(own_bag, tmp_path, monkeypatch):
+    """ankle_replay runs with the cyclic collector off (bench/bench_replay.py: about 10 % of its
+    CPU) and leaves it as it found it, on, or off, and after an error."""
+    import gc
+    from ankle_estimator.replay import cli
+    seen = []
+    original = cli.replay
+    monkeypatch.setattr(cli, 'replay', lambda *a, **k: seen.append(gc.isenabled()) or original(*a, **k))
+    assert main([str(own_bag), str(tmp_path / 'a'), '--estimator', 'ukf', '--no-progress']) == 0
+    assert seen == [False] and gc.isenabled()
+    assert main([str(own_bag), str(tmp_path / 'a'), '--no-progress']) == 1     # OUT exists
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        assert main([str(own_bag), str(tmp_path / 'b'), '--estimator', 'ukf', '--no-progress']) == 0
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
 # --- foreign bags ---------------------------------------------------------------------------------
 @pytest.mark.parametrize('storage,version', [(StoragePlugin.MCAP, 9), (StoragePlugin.MCAP, 8),
                                              (StoragePlugin.SQLITE3, 9),

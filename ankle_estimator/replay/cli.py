@@ -7,6 +7,8 @@ The replay itself is :func:`ankle_estimator.replay.pipeline.replay_bagdata` (see
 this is the command line and the output bag (:mod:`ankle_estimator.io.estimate_bag`).
 """
 import argparse
+import contextlib
+import gc
 import math
 import signal
 import sys
@@ -148,7 +150,27 @@ def _terminate(signum, frame):
     raise Terminated()
 
 
+@contextlib.contextmanager
+def collector_paused():
+    """Python's cyclic garbage collector off for the block (restored after it). A replay makes
+    almost no reference cycles (about 5000 unreachable objects at the end of a 5-minute bag),
+    while the collector's passes over the objects it keeps alive took about 10 % of the
+    process's CPU (bench/bench_replay.py); reference counting frees everything else as usual."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def main(argv=None) -> int:
+    with collector_paused():
+        return _main(argv)
+
+
+def _main(argv) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
