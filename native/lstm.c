@@ -5,7 +5,7 @@
  * extrapolation from the last two ticks, restart on a backward stamp or a long gap). The body
  * mass is the caller's (the hybrid shares the UKF's). Two deliberate differences in arithmetic,
  * both far below the 1e-9 the oracle test demands: the matrix-vector sums run in another
- * order, and tanh is computed from exp (fast_tanh). */
+ * order, and tanh is computed from a vectorized exp (tanh_in_place). */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -111,12 +111,58 @@ static void matvec(int rows, int cols, const double *W, const double *x, double 
         y[r] = vec_dot(cols, W + r * cols, x);
 }
 
-/* tanh(x) = 1 - 2 / (1 + e^2x): one exp, about twice as fast as libm's tanh; absolute error
- * below 4e-16 of numpy's tanh (relative error near 0 is larger; the LSTM adds these values,
- * so the absolute error is what propagates). */
-static double fast_tanh(double x)
+/* 64-bit integers as four (for the exponent bits of vexp). */
+typedef long long v4i __attribute__((vector_size(32), aligned(8)));
+
+/* e^x for four doubles, |x| <= 708: x = n ln 2 + r with |r| <= ln 2 / 2 (Cody-Waite, ln 2 in two
+ * parts), e^r by its Taylor series to r^13 (truncation below 2e-17 relative), times 2^n built
+ * in the exponent bits. Within 1 ulp of libm's exp (5e6 random points in +-708 and +-20). */
+static inline __attribute__((always_inline)) v4 vexp(v4 x)
 {
-    return 1.0 - 2.0 / (1.0 + exp(2.0 * x));
+    const double shift = 0x1.8p52;                     /* adding it rounds to an integer */
+    v4 t = x * 0x1.71547652b82fep0 + shift;            /* x / ln 2 + shift */
+    v4 n = t - shift;
+    v4 r = x - n * 0x1.62e42fefa3800p-1;               /* ln 2, high part (exact n * it) */
+    r = r - n * 0x1.ef35793c76730p-45;                 /* ln 2, low part */
+    v4 p = r * (1.0 / 6227020800.0) + 1.0 / 479001600.0;
+    p = p * r + 1.0 / 39916800.0;
+    p = p * r + 1.0 / 3628800.0;
+    p = p * r + 1.0 / 362880.0;
+    p = p * r + 1.0 / 40320.0;
+    p = p * r + 1.0 / 5040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    v4i k = (v4i)t - (v4i)(v4){shift, shift, shift, shift};   /* n as an integer */
+    v4i scale = (k + 1023) << 52;                              /* 2^n */
+    return p * (v4)scale;
+}
+
+/* v[i] <- tanh(v[i]) for i < count: tanh(x) = 1 - 2 / (1 + e^2x) with 2x clamped to +-708 (where
+ * tanh is +-1 to the last bit), four at a time; absolute error below 4.5e-16 of libm's tanh
+ * (the LSTM adds these values, so the absolute error is what propagates). On a CPU with AVX2
+ * and FMA in a clone of its own, as matvec. */
+__attribute__((target_clones("arch=x86-64-v3", "default")))
+static void tanh_in_place(int count, double *v)
+{
+    int i = 0;
+    for (; i + 4 <= count; i += 4) {
+        v4 x = *(v4 *)(v + i) * 2.0;
+        v4 limit = {708.0, 708.0, 708.0, 708.0};
+        v4i over = x > limit, under = x < -limit;            /* all ones where true */
+        x = (v4)(((v4i)x & ~(over | under)) | ((v4i)limit & over) | ((v4i)(-limit) & under));
+        *(v4 *)(v + i) = 1.0 - 2.0 / (1.0 + vexp(x));
+    }
+    if (i < count) {                                   /* the rest, padded to four */
+        double tail[4] = {0.0, 0.0, 0.0, 0.0};
+        memcpy(tail, v + i, sizeof(double) * (size_t)(count - i));
+        tanh_in_place(4, tail);
+        memcpy(v + i, tail, sizeof(double) * (size_t)(count - i));
+    }
 }
 
 /* NumpyLSTM.reset: zero (h, c). */
@@ -139,14 +185,16 @@ static void net_step(Net *net, const double *features)
         int K = layer_inputs(net, l);
         double *c = net->cell[l], *h = net->xh[l] + (K - H - 1);
         matvec(4 * H, K, net->W[l], net->xh[l], z);
-        for (int i = 0; i < 4 * H; i++)
-            z[i] = fast_tanh(z[i]);
+        tanh_in_place(4 * H, z);
         for (int i = 0; i < 3 * H; i++)
             z[i] = z[i] * 0.5 + 0.5;
         for (int j = 0; j < H; j++) {
             c[j] = c[j] * z[H + j] + z[j] * z[3 * H + j];
-            h[j] = z[2 * H + j] * fast_tanh(c[j]);
+            h[j] = c[j];
         }
+        tanh_in_place(H, h);
+        for (int j = 0; j < H; j++)
+            h[j] *= z[2 * H + j];
         if (l + 1 < net->layers)
             memcpy(net->xh[l + 1], h, sizeof(double) * (size_t)H);
     }
