@@ -1,7 +1,6 @@
 /* ankle_estimator.core.body_mass.BodyMassEstimator: the body mass from F_z / acc_z over loaded
  * samples of stepping, the centre of the single-support cluster of those ratios. */
 #include <math.h>
-#include <stdlib.h>
 
 #include "native.h"
 
@@ -64,13 +63,36 @@ static int smoothed_peak(const long counts[HIST_BINS])
     return best;
 }
 
-static int compare_doubles(const void *a, const void *b)
+/* The k-th smallest of v[0..n) (0-based), v reordered: Hoare's quickselect (no sort: the
+ * cluster can hold thousands of ratios, and its median is looked at every 10 or 100 samples). */
+static double kth_smallest(double *v, long n, long k)
 {
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
+    long lo = 0, hi = n - 1;
+    while (lo < hi) {
+        double pivot = v[lo + (hi - lo) / 2];
+        long i = lo, j = hi;
+        while (i <= j) {
+            while (v[i] < pivot)
+                i++;
+            while (v[j] > pivot)
+                j--;
+            if (i <= j) {
+                double t = v[i];
+                v[i++] = v[j];
+                v[j--] = t;
+            }
+        }
+        if (k <= j)
+            hi = j;
+        else if (k >= i)
+            lo = i;
+        else
+            break;
+    }
+    return v[k];
 }
 
-/* np.median of the ratios within NEAR_KG of `mode` (sorted in `scratch`), or `mode` if none;
+/* np.median of the ratios within NEAR_KG of `mode` (gathered in `scratch`), or `mode` if none;
  * their number into *size. */
 static double median_near(const double *ratios, long n, double mode, double *scratch, long *size)
 {
@@ -81,8 +103,13 @@ static double median_near(const double *ratios, long n, double mode, double *scr
     *size = k;
     if (k == 0)
         return mode;
-    qsort(scratch, (size_t)k, sizeof(double), compare_doubles);
-    return (k % 2) ? scratch[k / 2] : (scratch[k / 2 - 1] + scratch[k / 2]) / 2.0;
+    double upper = kth_smallest(scratch, k, k / 2);
+    if (k % 2)
+        return upper;
+    double lower = scratch[0];                  /* the largest of the k / 2 below it */
+    for (long i = 1; i < k / 2; i++)
+        lower = scratch[i] > lower ? scratch[i] : lower;
+    return (lower + upper) / 2.0;
 }
 
 /* BodyMassEstimator._cluster: the cluster's centre [kg] and size; 0, or -1 if no ratio is in
