@@ -240,6 +240,34 @@ def test_the_command_pauses_the_garbage_collector_and_restores_it(own_bag, tmp_p
         gc.enable()
 
 
+def _diagnostic_array(typestore, series, record, hardware_id):
+    """The DiagnosticArray of a replay's diagnostics record, as rosbags' message."""
+    t = typestore.types
+    i = record.index
+    return t['diagnostic_msgs/msg/DiagnosticArray'](
+        header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+            sec=int(series.stamp_sec[i]), nanosec=int(series.stamp_nanosec[i])), frame_id=''),
+        status=[t['diagnostic_msgs/msg/DiagnosticStatus'](
+            level=estimate_bag._LEVELS[level], name=name, message=message,
+            hardware_id=hardware_id,
+            values=[t['diagnostic_msgs/msg/KeyValue'](key=str(k), value=estimate_bag._text(v))
+                    for k, v in values.items()])
+            for name, level, message, values in record.statuses])
+
+
+def test_diagnostics_are_serialized_as_rosbags_serializes_them(own_bag, tmp_path):
+    from ankle_estimator.io.messages import TYPESTORE
+    result = replay(own_bag, tmp_path / 'out', progress=False)
+    records = list(result.diagnostics)
+    odd = estimate_bag.DiagnosticsRecord(records[0].index, [
+        ('ünïcode', 'warn', 'µs: 3 bytes', {'k': 1.5, 'ä': 'x' * 7}), ('', 'error', '', {})])
+    assert len(records) >= 5 and all(r.statuses for r in records)
+    for record in records + [odd]:
+        expected = TYPESTORE.serialize_cdr(_diagnostic_array(TYPESTORE, result.series, record, 'hw'),
+                                           'diagnostic_msgs/msg/DiagnosticArray')
+        assert estimate_bag._diagnostic_cdr(result.series, record, 'hw') == bytes(expected)
+
+
 # --- foreign bags ---------------------------------------------------------------------------------
 @pytest.mark.parametrize('storage,version', [(StoragePlugin.MCAP, 9), (StoragePlugin.MCAP, 8),
                                              (StoragePlugin.SQLITE3, 9),
