@@ -157,13 +157,14 @@ def _plan(pipe, prepared, values: dict, events):
         allowance = sync.emg_tolerance_s if name == 'emg' else sync.tolerance_s
         timeout = sync.timeouts[name]
         if stamps is None:
-            arrival = _arrival_stamps(positions, now, imu_pos, t, now_imu)
+            period = _imu_periods(t)
+            arrival = _arrival_stamps(positions, now, imu_pos, t, now_imu, period)
             if arrival is None:
                 return 'emg: arrival stamps'
             accepted_from, stamp = arrival
             offsets = None
             if not _emg_never_waited(positions, imu_pos, fed_before, stamp, accepted_from, t,
-                                     allowance, timeout):
+                                     allowance, timeout, period):
                 return 'emg: waited for at an IMU sample with EMG after it'
         else:
             stamp = np.asarray(stamps, float)[rows]
@@ -203,24 +204,34 @@ def _plan(pipe, prepared, values: dict, events):
         imu_offsets, channels, fed, used, dropouts, timed_out)
 
 
-def _arrival_stamps(positions, now, imu_pos, t, now_imu):
+def _arrival_stamps(positions, now, imu_pos, t, now_imu, period):
     """(EMG messages dropped before the first IMU sample, the arrival stamps the assembler gives
     the others: the latest IMU stamp plus the time since it arrived, at most one smoothed IMU
-    period, nudged past the previous stamp)."""
+    period (``period``: :func:`_imu_periods`), nudged past the previous stamp)."""
     previous = np.searchsorted(imu_pos, positions) - 1
     dropped = int((previous < 0).sum())
     if dropped and (previous[dropped:] < 0).any():
         return None
-    period = _imu_periods(t)
-    stamps, newest = [], None
-    for j, arrived in zip(previous[dropped:].tolist(), now[dropped:].tolist()):
-        stamp = t[j] + min(max(arrived - now_imu[j], 0.0), period[j] or 0.0)
-        stamp = float(stamp)
-        if newest is not None and stamp <= newest:
-            stamp = math.nextafter(newest, math.inf)
-        stamps.append(stamp)
-        newest = stamp
-    return dropped, np.array([math.nan] * dropped + stamps)
+    j = previous[dropped:]
+    cap = np.array([p or 0.0 for p in period])[j]
+    stamps = t[j] + np.minimum(np.maximum(now[dropped:] - now_imu[j], 0.0), cap)
+    _nudge_increasing(stamps)
+    return dropped, np.concatenate((np.full(dropped, math.nan), stamps))
+
+
+def _nudge_increasing(stamps: np.ndarray) -> None:
+    """Each stamp not after the one before it becomes the next float after that one (in place,
+    in order, as the assembler stamps EMG one message at a time); only where needed."""
+    done = 0
+    for i in (np.flatnonzero(stamps[1:] <= stamps[:-1]) + 1).tolist():
+        if i < done:
+            continue
+        newest = float(stamps[i - 1])
+        while i < len(stamps) and stamps[i] <= newest:
+            newest = math.nextafter(newest, math.inf)
+            stamps[i] = newest
+            i += 1
+        done = i
 
 
 def _imu_periods(t: np.ndarray) -> list:
@@ -235,27 +246,23 @@ def _imu_periods(t: np.ndarray) -> list:
     return out
 
 
-def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowance, timeout) -> bool:
+def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowance, timeout,
+                      period) -> bool:
     """True if EMG is never expected (``_Channel.expected``: its rate says a value is due that
     has not come) at an IMU sample after which an EMG message comes before the next IMU message
-    (which the waiting rule would then take ahead)."""
+    (which the waiting rule would then take ahead). ``period``: :func:`_imu_periods`."""
     after = np.concatenate((fed_before[1:], [len(positions)])) > fed_before
     accepted = np.maximum(fed_before - dropped, 0)
     stamps = stamp[dropped:]
     newest = stamps[np.maximum(accepted - 1, 0)] if len(stamps) else np.full(len(t), np.nan)
-    periods = _rates(stamps.tolist(), timeout)
-    imu_period = [None] + _imu_periods(t)[:-1]      # when the sample waits: before its own
-    for j in np.flatnonzero(after).tolist():
-        k = int(accepted[j])
-        if k == 0 or periods[k - 1] is None:
-            continue
-        last, now = float(newest[j]), float(t[j])
-        if now - last > timeout or last >= now - allowance:
-            continue
-        horizon = allowance if imu_period[j] is None else min(allowance, 0.5 * imu_period[j])
-        if last + periods[k - 1] <= now + horizon:
-            return False
-    return True
+    rates = np.array([math.nan if r is None else r for r in _rates(stamps.tolist(), timeout)])
+    waiting = np.array([math.nan] + [math.nan if p is None else p for p in period[:-1]])
+    j = np.flatnonzero(after & (accepted > 0))          # when the sample waits: before its own
+    rate = rates[accepted[j] - 1]
+    last, now = newest[j], t[j]
+    horizon = np.where(np.isnan(waiting[j]), allowance, np.minimum(allowance, 0.5 * waiting[j]))
+    expected = ~np.isnan(rate) & ~(now - last > timeout) & ~(last >= now - allowance)
+    return not (expected & (last + rate <= now + horizon)).any()
 
 
 def _rates(stamps: list, timeout: float) -> list:
