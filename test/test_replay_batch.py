@@ -315,3 +315,23 @@ def test_a_bag_the_whole_bag_sync_cannot_take_goes_message_by_message(name, refu
     slow, fast, refusal = _per_message_and_whole_bag(path, parameters=parameters, edit=edit)
     assert refusal is not None and refused in refusal, refusal
     assert_same_results(slow, fast)
+
+
+def test_emg_arrival_stamps_are_nudged_as_one_message_at_a_time():
+    """whole_bag's vectorized nudge against the assembler's rule applied message by message:
+    a stamp not after the newest becomes the next float after it (runs of equal stamps, steps
+    back, NaN)."""
+    import math
+    from ankle_estimator.replay.whole_bag import _nudge_increasing
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        stamps = np.round(np.cumsum(rng.normal(0.001, 0.002, 60)), 3) + 10.0
+        stamps[rng.integers(0, 60, 3)] = np.nan
+        expected, newest = [], None
+        for stamp in stamps.tolist():
+            if newest is not None and stamp <= newest:
+                stamp = math.nextafter(newest, math.inf)
+            expected.append(stamp)
+            newest = stamp
+        _nudge_increasing(stamps)
+        np.testing.assert_array_equal(stamps, expected)
