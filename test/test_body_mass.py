@@ -51,8 +51,9 @@ def test_given_mass_is_kept_and_reset_forgets(walk):
     assert (est.value, est.source) == (70.0, 'prior')
 
 
-def test_absurd_ratios_are_ignored():
-    est = BodyMassEstimator(None, prior_kg=70.0, min_samples=10, every=10)
+@pytest.mark.parametrize('cluster_min', [0, 10])
+def test_absurd_ratios_are_ignored(cluster_min):
+    est = BodyMassEstimator(None, prior_kg=70.0, min_samples=10, every=10, cluster_min=cluster_min)
     for i in range(50):
         est.add(0.0, G, i * 0.005)                       # swing
         est.add(5000.0, 0.6 * G, i * 0.005 + 0.001)     # ratio 850 kg: outside 20-200 kg

@@ -77,7 +77,9 @@ class BodyMassEstimator:
         if self._count >= self.min_samples and self._count % every == 0:
             ratios = self._ratios[:min(self._count, self.window)]
             centre, size = self._cluster(ratios)
-            if self._converged and centre is not None:
+            if centre is None:
+                return
+            if self._converged:
                 self.value = centre
             elif size >= self.cluster_min and \
                     np.count_nonzero(ratios > centre + 2.0) <= self.ABOVE_SHARE * ratios.size:
