@@ -242,12 +242,20 @@ static void bump(Filter *f, int sensor, int kind)
 }
 
 /* FilterEstimator._valid: 1 and *value if usable; counts a rejected or stuck value. */
+/* in_range (filters/estimators.py): `in` if it is finite within the sensor's valid range, else
+ * not present. */
+Opt in_range(const FilterParams *p, int sensor, Opt in)
+{
+    in.has = in.has && isfinite(in.v) && p->valid_lo[sensor] <= in.v && in.v <= p->valid_hi[sensor];
+    return in;
+}
+
 static int valid(Filter *f, int sensor, Opt in, double *value)
 {
     SensorStat *st = &f->s[sensor];
     if (!in.has)
         return 0;
-    if (!(isfinite(in.v) && f->p.valid_lo[sensor] <= in.v && in.v <= f->p.valid_hi[sensor])) {
+    if (!in_range(&f->p, sensor, in).has) {
         bump(f, sensor, K_REJECTED);
         return 0;
     }

@@ -57,16 +57,6 @@ static double sample_dt(Hybrid *h, double stamp)
     return (h->p.dt_min <= dt && dt <= h->p.dt_max) ? dt : h->p.nominal_dt;
 }
 
-/* HybridEstimator._valid_gyro: the gyro as the filter validates its range (-gyro_abs_max <= gyro
- * <= gyro_abs_max, finite); has = 0 if not. */
-static Opt valid_gyro(const Hybrid *h, const Reading *r)
-{
-    const FilterParams *fp = &h->filter.p;
-    Opt gyro = r->gyro;
-    gyro.has = gyro.has && isfinite(gyro.v) && fp->valid_lo[0] <= gyro.v && gyro.v <= fp->valid_hi[0];
-    return gyro;
-}
-
 /* HybridEstimator._check_angle: the LSTM angle's change against the gyro's, high-passed into d;
  * its windowed mean square over its model value, rho, sets the angle's R scale (rho where > 1). */
 static void check_angle(Hybrid *h, double stamp, const Reading *r, double theta, double var_v)
@@ -93,7 +83,7 @@ static void check_angle(Hybrid *h, double stamp, const Reading *r, double theta,
     }
     double tau = p->theta_check_time_s;
     double decay = exp(-dt / tau);
-    Opt gyro = valid_gyro(h, r);
+    Opt gyro = in_range(fp, S_GYRO, r->gyro);
     if (!gyro.has) {                                        /* nothing to compare with: d decays */
         c->d *= decay;
         return;
@@ -229,12 +219,12 @@ int hybrid_step(Hybrid *h, double stamp, int stamp_ok, const Reading *r, Output 
     double dt = sample_dt(h, stamp);
     int grf_missing = !r->grf_z.has || !isfinite(r->grf_z.v);
     const FilterParams *fp = &h->filter.p;
-    int sensor_ok = r->grf_z.has && isfinite(r->grf_z.v) && fp->valid_lo[2] <= r->grf_z.v
-                    && r->grf_z.v <= fp->valid_hi[2];
+    Opt sensor = in_range(fp, S_GRF, r->grf_z);                 /* HybridEstimator._valid_grf */
+    int sensor_ok = sensor.has;
     int has_memory = 0;
     double remembered = 0.0, var_memory = INFINITY;
     if (h->has_memory && isfinite(stamp)) {
-        Opt gyro = valid_gyro(h, r), knee = r->knee, sensor = {sensor_ok, r->grf_z.v};
+        Opt gyro = in_range(fp, S_GYRO, r->gyro), knee = r->knee;
         knee.has = knee.has && isfinite(knee.v);
         has_memory = memory_step(&h->memory, stamp, &gyro, &knee, &sensor, dt, &remembered, &var_memory);
     }

@@ -161,6 +161,8 @@ typedef struct {
 } Filter;
 
 void filter_reset(Filter *f);
+/* The sensor's reading if finite and within its valid range (valid_lo, valid_hi), else absent. */
+Opt in_range(const FilterParams *p, int sensor, Opt in);
 const double *scale_state(const double *q_scale, int n, int index, double factor, double *buf);
 int filter_step(Filter *f, double stamp, int stamp_ok, const Opt sensors[N_VALIDATED],
                 const Extra *extra, int n_extra, const double *q_scale, Output *out);

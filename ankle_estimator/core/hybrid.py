@@ -67,7 +67,7 @@ import numpy as np
 
 from ankle_estimator.core.calibration import Calibration
 from ankle_estimator.contract import G
-from ankle_estimator.core.filters.estimators import UnscentedKalmanFilterEstimator
+from ankle_estimator.core.filters.estimators import UnscentedKalmanFilterEstimator, in_range
 from ankle_estimator.core.filters.ukf import scale_state
 from ankle_estimator.core.filters.model import (GRF_Z, GYRO_BIAS, MEASUREMENTS, N_STATE, THETA, FilterConfig,
                                                 MarkovState, check_ranges, linear_measurement,
@@ -321,21 +321,16 @@ class HybridEstimator:
 
     def _valid_grf(self, m: Measurement) -> Optional[float]:
         """The force sensor's F_z [N] if it is a value the filter takes (finite, in range), else None."""
-        grf, (lo, hi) = m.grf_z, self.ukf.cfg.grf_valid_n
-        return float(grf) if grf is not None and math.isfinite(grf) and lo <= grf <= hi else None
+        return in_range(m.grf_z, *self.ukf.cfg.grf_valid_n)
 
     def _valid_gyro(self, m: Measurement) -> Optional[float]:
         """The gyro rate [rad/s] if it is a value the filter takes (finite, in range), else None."""
-        gyro, limit = m.gyro_y, self.ukf.cfg.gyro_abs_max
-        if gyro is None:
-            return None
-        gyro = float(gyro)
-        return gyro if math.isfinite(gyro) and -limit <= gyro <= limit else None
+        limit = self.ukf.cfg.gyro_abs_max
+        return in_range(m.gyro_y, -limit, limit)
 
     def _remember(self, m: Measurement, sensor: Optional[float], dt: float) -> tuple:
         """The stride memory's step: (its F_z prediction [N] or None, its variance [N^2])."""
-        knee = m.knee
-        knee = float(knee) if knee is not None and math.isfinite(knee) else None
+        knee = in_range(m.knee, -math.inf, math.inf)
         return self.memory.step(m.stamp, self._valid_gyro(m), knee, sensor, dt)
 
     def _check_grf(self, f_check: float, sensor: float, dt: float) -> None:

@@ -213,7 +213,7 @@ def _arrival_stamps(positions, now, imu_pos, t, now_imu, period):
     if dropped and (previous[dropped:] < 0).any():
         return None
     j = previous[dropped:]
-    cap = np.array([p or 0.0 for p in period])[j]
+    cap = np.nan_to_num(period[j], nan=0.0)             # none yet after the first sample
     stamps = t[j] + np.minimum(np.maximum(now[dropped:] - now_imu[j], 0.0), cap)
     _nudge_increasing(stamps)
     return dropped, np.concatenate((np.full(dropped, math.nan), stamps))
@@ -234,16 +234,16 @@ def _nudge_increasing(stamps: np.ndarray) -> None:
         done = i
 
 
-def _imu_periods(t: np.ndarray) -> list:
-    """The assembler's smoothed IMU period after each sample (None after the first)."""
-    out, period, previous = [], None, None
+def _imu_periods(t: np.ndarray) -> np.ndarray:
+    """The assembler's smoothed IMU period after each sample (NaN after the first)."""
+    out, period, previous = [], math.nan, None
     for stamp in t.tolist():
         if previous is not None:
             interval = stamp - previous
-            period = interval if period is None else period + 0.1 * (interval - period)
+            period = interval if math.isnan(period) else period + 0.1 * (interval - period)
         out.append(period)
         previous = stamp
-    return out
+    return np.array(out)
 
 
 def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowance, timeout,
@@ -255,8 +255,8 @@ def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowan
     accepted = np.maximum(fed_before - dropped, 0)
     stamps = stamp[dropped:]
     newest = stamps[np.maximum(accepted - 1, 0)] if len(stamps) else np.full(len(t), np.nan)
-    rates = np.array([math.nan if r is None else r for r in _rates(stamps.tolist(), timeout)])
-    waiting = np.array([math.nan] + [math.nan if p is None else p for p in period[:-1]])
+    rates = _rates(stamps.tolist(), timeout)
+    waiting = np.concatenate(([math.nan], period[:-1]))
     j = np.flatnonzero(after & (accepted > 0))          # when the sample waits: before its own
     rate = rates[accepted[j] - 1]
     last, now = newest[j], t[j]
@@ -265,16 +265,17 @@ def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowan
     return not (expected & (last + rate <= now + horizon)).any()
 
 
-def _rates(stamps: list, timeout: float) -> list:
-    """A sensor channel's smoothed interval after each accepted stamp (``_Channel.push``)."""
-    out, period, newest = [], None, None
+def _rates(stamps: list, timeout: float) -> np.ndarray:
+    """A sensor channel's smoothed interval after each accepted stamp (``_Channel.push``; NaN
+    until it has one)."""
+    out, period, newest = [], math.nan, None
     for stamp in stamps:
         if newest is not None and stamp - newest <= timeout:
             interval = stamp - newest
-            period = interval if period is None else period + 0.1 * (interval - period)
+            period = interval if math.isnan(period) else period + 0.1 * (interval - period)
         newest = stamp
         out.append(period)
-    return out
+    return np.array(out)
 
 
 def _measurements(n: int, columns: dict) -> list:

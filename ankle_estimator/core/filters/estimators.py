@@ -52,6 +52,14 @@ def chi2_quantile_1dof(p: float) -> float:
     return NormalDist().inv_cdf(0.5 * (1.0 + p)) ** 2
 
 
+def in_range(value, lo: float, hi: float) -> Optional[float]:
+    """``float(value)`` if it is a finite number in [lo, hi], else None (None for None): the range
+    check of a sensor value the filters take (without their rejected and stuck counters)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) and lo <= value <= hi else None
+
 
 class FilterEstimator:
     """Shared machinery of the KF, EKF and UKF estimators (see module docstring).
@@ -198,8 +206,8 @@ class FilterEstimator:
         """The value if usable; None if absent, counted as rejected or stuck otherwise."""
         if value is None:
             return None
-        value = float(value)
-        if not (math.isfinite(value) and lo <= value <= hi):
+        value = in_range(value, lo, hi)
+        if value is None:
             self._bump('rejected', sensor)
             return None
         last, repeats = self._run.get(sensor, (None, 0))
