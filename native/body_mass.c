@@ -146,7 +146,7 @@ void body_mass_add(BodyMass *m, double grf_z, double acc_z, double stamp)
         return;
     m->ratios[m->count % m->window] = grf_z / acc_z;
     m->count++;
-    long every = m->converged ? m->every : m->search_every;
+    long every = m->converged || m->count > m->window ? m->every : m->search_every;
     if (m->count < m->min_samples || m->count % every != 0)
         return;
     long n = m->count < m->window ? m->count : m->window, size;

@@ -95,3 +95,26 @@ def test_a_cluster_below_single_support_is_not_the_mass():
     for _ in range(40):                                  # single support: the cluster at 80 kg
         est.add(80.0 * G, G, next(t))
     assert est.source == 'estimated' and est.value == pytest.approx(80.0)
+
+
+def test_without_a_cluster_the_search_backs_off_and_a_later_cluster_still_counts(monkeypatch):
+    """Ratios that never form a cluster at the top (half of them 40 kg, half spread above):
+    searched every ``search_every`` loaded samples for the first ``window`` of them, then only
+    every ``every``; a cluster that forms later still converges the estimate."""
+    searches = []
+    cluster = BodyMassEstimator._cluster
+    monkeypatch.setattr(BodyMassEstimator, '_cluster',
+                        staticmethod(lambda ratios: searches.append(1) or cluster(ratios)))
+    est = BodyMassEstimator(None, prior_kg=70.0, window=1000, min_samples=20, every=100,
+                            search_every=10)
+    t = iter(0.005 * np.arange(10000))
+    spread = iter(np.tile(np.linspace(60.0, 150.0, 50), 100))
+    for i in range(3000):
+        est.add(0.0, G, next(t))                          # a swing before each loaded sample
+        est.add((40.0 if i % 2 else next(spread)) * G, G, next(t))
+        if i + 1 == 1000:
+            assert len(searches) == 99                    # every 10th from the 20th to the 1000th
+    assert est.source == 'prior' and len(searches) == 99 + 20
+    for _ in range(1000):                                 # single support: a cluster at 80 kg
+        est.add(80.0 * G, G, next(t))
+    assert est.source == 'estimated' and est.value == pytest.approx(80.0)

@@ -455,3 +455,19 @@ def test_step_many_refuses_arrays_of_another_shape_or_type(walk):
     assert est.health['steps'] == 0
     with pytest.raises(ValueError, match='EMG of size 3'):
         measurement_arrays([replace(walk[0], emg=np.zeros(3))])
+
+
+def test_ukf_equals_the_reference_when_the_body_mass_converges_late():
+    """A noisy accelerometer (2 m/s^2) for 45 s: the ratios F_z / acc_z form no cluster at the
+    top, and after the first 4000 loaded samples (the window) the search backs off from every
+    10 to every 100; then 15 s clean, and the estimate converges at one of those searches."""
+    rng = np.random.default_rng(0)
+    ms = [replace(m, acc_z=m.acc_z + 2.0 * rng.standard_normal()) if m.stamp < 45.0 else m
+          for m in _trial(duration=60.0)]
+    reference, _ = ukf_pair()
+    mass = reference().mass
+    for m in ms[:9000]:
+        mass.add(m.grf_z, m.acc_z, m.stamp)
+    assert mass._count > 4000 and mass.source == 'prior'
+    health = run_both(*ukf_pair(), ms, check_every=2000)
+    assert health['body_mass_source'] == 'estimated'

@@ -26,7 +26,9 @@ class BodyMassEstimator:
     and at most ``ABOVE_SHARE`` of all ratios more than 2 kg above it (single support is the top
     of the ratios: a cluster below it, e.g. a slow walk's long double support, is not the mass).
     Until then the value is the prior, and the histogram is looked at every ``search_every``
-    loaded samples from the ``min_samples``-th on; afterwards every ``every``. A short walk
+    loaded samples from the ``min_samples``-th on, for the first ``window`` of them; afterwards,
+    and once converged, every ``every`` (a user whose ratios never form a cluster, e.g. with a
+    noisy accelerometer, does not pay for a search every few samples forever). A short walk
     (a lab's walkway: one stance on the force plate before a dropout) gives a few tens of
     loaded samples, so waiting for a fixed count of them (200 before 2026-12-18) left such
     walks with the prior's mass, and the F_z of every estimator in body weights of it.
@@ -73,7 +75,7 @@ class BodyMassEstimator:
             return
         self._ratios[self._count % self.window] = grf_z / acc_z
         self._count += 1
-        every = self.every if self._converged else self.search_every
+        every = self.every if self._converged or self._count > self.window else self.search_every
         if self._count >= self.min_samples and self._count % every == 0:
             ratios = self._ratios[:min(self._count, self.window)]
             centre, size = self._cluster(ratios)

@@ -140,21 +140,33 @@ def message_records(channel: np.ndarray, log_ns: np.ndarray, payload: bytes,
     Returns ``(records, record_starts)``: the bytes as a uint8 array and each record's offset
     in it ((m + 1,), the last = the total size)."""
     m = len(channel)
+    starts = np.asarray(starts, np.int64)
     sizes = np.diff(starts)
+    width = MESSAGE_HEADER.itemsize
     heads = np.zeros(m, MESSAGE_HEADER)
     heads['op'] = _MESSAGE
     heads['length'] = sizes + _PAYLOAD_OFFSET
     heads['channel'] = channel
     heads['log_time'] = heads['publish_time'] = log_ns
+    head_bytes = heads.view(np.uint8).reshape(m, width)
     record_starts = np.zeros(m + 1, np.int64)
-    np.cumsum(sizes + MESSAGE_HEADER.itemsize, out=record_starts[1:])
+    np.cumsum(sizes + width, out=record_starts[1:])
     out = np.empty(int(record_starts[-1]), np.uint8)
-    is_head = np.zeros(len(out), bool)
-    head_at = record_starts[:-1, None] + np.arange(MESSAGE_HEADER.itemsize)
-    is_head[head_at] = True
-    out[head_at] = heads.view(np.uint8).reshape(m, MESSAGE_HEADER.itemsize)
-    out[~is_head] = np.frombuffer(payload, np.uint8)
+    data = np.frombuffer(payload, np.uint8)
+    for size in np.unique(sizes).tolist():     # the messages of one size as rows of a table
+        mine = np.flatnonzero(sizes == size)
+        rows = np.empty((len(mine), width + size), np.uint8)
+        rows[:, :width] = head_bytes[mine]
+        rows[:, width:] = _windows(data, size)[starts[mine]]
+        _windows(out, width + size, writeable=True)[record_starts[mine]] = rows
     return out, record_starts
+
+
+def _windows(data: np.ndarray, size: int, writeable: bool = False) -> np.ndarray:
+    """Every ``size`` consecutive bytes of the 1-d uint8 array ``data`` as rows: row ``i`` is
+    ``data[i:i + size]`` (a strided view; assigning to rows of it writes into ``data``)."""
+    return np.lib.stride_tricks.as_strided(data, (max(len(data) - size + 1, 0), size), (1, 1),
+                                           writeable=writeable)
 
 
 def chunk_bounds(record_starts: np.ndarray, prefix: int = 0,
