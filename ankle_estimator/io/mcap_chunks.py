@@ -13,6 +13,7 @@ chunk index, a compression it does not know, a message index or record that does
 the index says, payloads of different sizes, a channel of an unexpected type): the caller then
 reads the file with the per-message reader, which handles (and reports) all of that.
 """
+import os
 import struct
 from collections import defaultdict
 from io import SEEK_END, BytesIO
@@ -35,7 +36,9 @@ def read_fixed_size(path, types: dict) -> Optional[dict]:
     ``log_ns`` their (n,) int64 log times [ns], in the file's log-time order (ties: file
     order). None when the file does not fit this fast path (module doc)."""
     from mcap.reader import make_reader
-    data = np.fromfile(path, np.uint8)
+    if os.path.getsize(path) == 0:      # nothing to map (the per-message reader reports it)
+        return None
+    data = np.memmap(path, np.uint8, mode='r')    # the page cache itself, not a copy of it
     with open(path, 'rb') as stream:
         try:
             summary = make_reader(stream).get_summary()
