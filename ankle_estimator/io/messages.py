@@ -315,7 +315,8 @@ def _decode_rows(topic: str, layout: FixedLayout, rows: np.ndarray, first) -> di
             seqs = [layout.unpack(rows, f).tolist() for f in ('position', 'velocity', 'effort')]
             states = [(names, *row) for row in zip(*seqs)]
         if topic == c.EMG:
-            emg = [tuple(r) for r in layout.unpack(rows, 'data').tolist()]
+            data = layout.unpack(rows, 'data')       # a tuple per row (by columns: faster)
+            emg = list(zip(*data.T.tolist())) if data.shape[1] else [()] * n
         out.update(_as_sent(topic, frames, states, emg))
     elif topic == c.EMG:
         out['data'] = layout.unpack(rows, 'data')
