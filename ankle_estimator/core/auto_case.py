@@ -27,7 +27,7 @@ from typing import Callable, Dict, Iterable, Optional
 import numpy as np
 
 from ankle_estimator.contract import CASE_SENSORS
-from ankle_estimator.core.native import BATCH_FIELDS
+from ankle_estimator.core.native import BATCH_FIELDS, MeasurementRows
 from ankle_estimator.interface import Estimate, Measurement
 
 AUTO = 'auto'
@@ -140,6 +140,54 @@ class SensorPresence:
                 self._last[s], self._run[s] = float(last[row]), float(run[row])
 
 
+class _History:
+    """The measurements of the last :data:`HISTORY_S` of stamps (the newest one's minus at most
+    that), oldest first: single Measurements (:meth:`add`) and ranges of rows of
+    :class:`~ankle_estimator.core.native.MeasurementRows` (:meth:`add_rows`), which become
+    Measurements only when iterated (a switch warms the new estimator up on them)."""
+
+    def __init__(self):
+        self._items: deque = deque()      # a Measurement, or [rows, start, stop]
+
+    def clear(self) -> None:
+        self._items.clear()
+
+    def add(self, m: Measurement) -> None:
+        self._items.append(m)
+        self._forget_before(m.stamp)
+
+    def add_rows(self, rows: MeasurementRows, start: int, stop: int) -> None:
+        self._items.append([rows, start, stop])
+        self._forget_before(float(rows.stamps[stop - 1]))
+
+    def _forget_before(self, t: float) -> None:
+        """Drop the oldest while ``t - stamp > HISTORY_S`` (up to the first that is not)."""
+        items = self._items
+        while items:
+            first = items[0]
+            if isinstance(first, Measurement):
+                if not t - first.stamp > HISTORY_S:
+                    return
+                items.popleft()
+                continue
+            rows, start, stop = first
+            old = t - rows.stamps[start:stop] > HISTORY_S
+            if old.all():
+                items.popleft()
+                continue
+            first[1] = start + int(np.argmin(old))       # the first row that is not
+            return
+
+    def __iter__(self):
+        for item in self._items:
+            if isinstance(item, Measurement):
+                yield item
+            else:
+                rows, start, stop = item
+                for k in range(start, stop):
+                    yield rows[k]
+
+
 class AutoCaseEstimator:
     """An estimator that runs the estimator ``make(case, body_mass_kg)`` of the richest case
     available (see the module). ``sensors``: the sensors present from the start (None: those of
@@ -152,7 +200,7 @@ class AutoCaseEstimator:
         self._make, self._on_switch = make, on_switch
         self._given = None if sensors is None else set(sensors)
         self._presence = SensorPresence(timeouts, switch_after_s)
-        self._history: deque = deque()
+        self._history = _History()
         self.switches = 0
         self.last_switch = ''
         self._retired_resets = 0
@@ -204,16 +252,14 @@ class AutoCaseEstimator:
             now = self._presence.available
             self._switch(target, t, ', '.join([f'{s} lost' for s in sorted(before - now)]
                                               + [f'{s} back' for s in sorted(now - before)]))
-        self._history.append(m)
-        while t - self._history[0].stamp > HISTORY_S:
-            self._history.popleft()
+        self._history.add(m)
         return self.active.step(for_case(m, self.case))
 
     def step_many(self, stamps: np.ndarray, values: np.ndarray, present: np.ndarray,
-                  emg: np.ndarray, out: np.ndarray, start: int = 0, measurements=None) -> tuple:
-        """:meth:`step` on rows ``start``, ... of step_many arrays
-        (:func:`ankle_estimator.core.native.measurement_arrays` of ``measurements``, the same
-        Measurements, which the history keeps), as the running estimator's ``step_many`` (which
+                  emg: np.ndarray, out: np.ndarray, start: int = 0,
+                  measurements: Optional[MeasurementRows] = None) -> tuple:
+        """:meth:`step` on rows ``start``, ... of step_many arrays (those of ``measurements``,
+        whose rows the history keeps), as the running estimator's ``step_many`` (which
         it must have; its return value and early stops). The rows over which the case cannot
         change go to it at once (the unused sensors' values masked as :func:`for_case`); a row
         at which it may change (the first of a timeline, start-up, a sensor lost or back) is
@@ -233,10 +279,7 @@ class AutoCaseEstimator:
         taken = done + (error is not None)      # rows the presence and history took already
         if taken:
             self._presence.advance(scanned, taken - 1)
-            self._history.extend(measurements[start:start + taken])
-            t = self._history[-1].stamp
-            while t - self._history[0].stamp > HISTORY_S:
-                self._history.popleft()
+            self._history.add_rows(measurements, start, start + taken)
         return start + done, error
 
     def _step_one(self, measurements, out: np.ndarray, row: int) -> tuple:

@@ -83,6 +83,45 @@ def measurement_arrays(measurements, emg_size: int = 4) -> tuple:
 _FIELDS_OF = operator.attrgetter('stamp', *BATCH_FIELDS)
 
 
+class MeasurementRows:
+    """Measurements as step_many's arrays (``stamps``, ``values``, ``present``, ``emg`` of
+    :func:`measurement_arrays`), and each as a Measurement where one is wanted (``rows[k]``):
+    the one given (``measurements``), else built from row k, the values step_many reads (a
+    replay that matched its samples as arrays builds the few it needs, not one per sample)."""
+
+    def __init__(self, stamps: np.ndarray, values: np.ndarray, present: np.ndarray,
+                 emg: np.ndarray, measurements: Optional[list] = None):
+        self.stamps, self.values, self.present, self.emg = stamps, values, present, emg
+        self._measurements = measurements
+
+    @classmethod
+    def of(cls, measurements: list) -> 'MeasurementRows':
+        return cls(*measurement_arrays(measurements), measurements=measurements)
+
+    @property
+    def arrays(self) -> tuple:
+        """(stamps, values, present, emg): step_many's first four arguments."""
+        return self.stamps, self.values, self.present, self.emg
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def __getitem__(self, k: int) -> Measurement:
+        if self._measurements is not None:
+            return self._measurements[k]
+        given = self.present[k].tolist()
+        fields = {name: value for name, value, has in zip(BATCH_FIELDS, self.values[k].tolist(), given)
+                  if has}
+        emg = self.emg[k].copy() if given[-1] else None
+        return Measurement(stamp=float(self.stamps[k]), emg=emg, **fields)
+
+    def rows(self, start: int, stop: int) -> 'MeasurementRows':
+        """Rows ``start`` to ``stop`` (views of the arrays, contiguous as step_many needs)."""
+        return MeasurementRows(self.stamps[start:stop], self.values[start:stop],
+                               self.present[start:stop], self.emg[start:stop],
+                               None if self._measurements is None else self._measurements[start:stop])
+
+
 def _emg_rows(arrays, emg_size: int, index: list) -> np.ndarray:
     """The EMG values raveled in C order, one row each (at once where they all have one shape)."""
     try:

@@ -56,7 +56,7 @@ import numpy as np
 
 from ankle_estimator import contract as c
 from ankle_estimator.core.auto_case import AutoCaseEstimator
-from ankle_estimator.core.native import ESTIMATE_COLUMNS, estimate_of_row, measurement_arrays
+from ankle_estimator.core.native import ESTIMATE_COLUMNS, MeasurementRows, estimate_of_row
 from ankle_estimator.core.sync import (SENSORS, MeasurementAssembler, clock_offset,
                                        output_problems, report_problems, report_rates,
                                        sensor_statuses, valid_values)
@@ -183,6 +183,8 @@ class NodePipeline:
         self._output_counts = {}
         self._allowance = config.sync.tolerance_s
         self._imu_positions, self._imu_cursor = None, 0
+        # the whole-bag sync's Measurements of every sample, as arrays (add_sample)
+        self.sample_rows: Optional[MeasurementRows] = None
 
     # --- messages, in log-time order, waits by header stamp ------------------------------------
     def run_by_stamp(self, events, sensor_values: dict, progress=None) -> None:
@@ -327,11 +329,12 @@ class NodePipeline:
         reports it (the assembler's counters as of that sample)."""
         return self._next_diag_ns is not None and log_ns >= self._next_diag_ns
 
-    def add_sample(self, i: int, m: Measurement, log_ns: int) -> None:
-        """IMU sample ``i`` logged at ``log_ns`` [ns], already matched into ``m`` (no time jump):
-        deferred for batch stepping (only when :attr:`batched`), then the diagnostics
-        :meth:`process_pending` would publish after it."""
-        self._deferred.append((i, m, False))
+    def add_sample(self, i: int, row: int, log_ns: int) -> None:
+        """IMU sample ``i`` logged at ``log_ns`` [ns], already matched into row ``row`` of
+        :attr:`sample_rows` (the samples in order, no time jump): deferred for batch stepping
+        (only when :attr:`batched`), then the diagnostics :meth:`process_pending` would
+        publish after it."""
+        self._deferred.append((i, row, False))
         self._maybe_diagnostics(log_ns)
 
     # --- one sample ----------------------------------------------------------------------------
@@ -374,8 +377,11 @@ class NodePipeline:
         if not items:
             return
         index = np.array([i for i, _, _ in items], np.int64)
-        measurements = [m for _, m, _ in items]
-        arrays = measurement_arrays(measurements)
+        if self.sample_rows is None:
+            measurements = MeasurementRows.of([m for _, m, _ in items])
+        else:                           # rows of sample_rows, consecutive (add_sample)
+            measurements = self.sample_rows.rows(items[0][1], items[-1][1] + 1)
+        arrays = measurements.arrays
         out = np.empty((len(items), ESTIMATE_COLUMNS))
         step_many = self.estimator.step_many
         if isinstance(self.estimator, AutoCaseEstimator):
@@ -553,6 +559,12 @@ class ReplayInput:
             accepted = list(np.array(rows, float))
             values = [a if good else v for a, good, v in zip(accepted, ok.tolist(), values)]
         return values, ok.tolist()
+
+    def value_rows(self, kind: int) -> np.ndarray:
+        """The values of sensor ``kind``'s messages, one row a message (float64; the knee's
+        positions 1-d): where :meth:`checked` passes every message, the numbers of the values
+        it returns."""
+        return np.asarray(self._rows[kind], float)
 
     def events(self, sensors) -> tuple:
         """(kind, index, log_ns) lists of :func:`_events` for the enabled ``sensors``."""

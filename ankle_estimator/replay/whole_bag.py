@@ -34,10 +34,10 @@ from typing import Optional
 
 import numpy as np
 
-from ankle_estimator.contract import GRF_TORQUE_Y_SIGN
+from ankle_estimator.contract import EMG_MUSCLES, GRF_TORQUE_Y_SIGN
 from ankle_estimator.core.clock import WINDOW
+from ankle_estimator.core.native import BATCH_FIELDS, MeasurementRows
 from ankle_estimator.core.sync import QUEUE_LENGTH
-from ankle_estimator.interface import Measurement
 
 _IMU = 0
 _SENSOR_KINDS = {'grf': 1, 'knee': 2, 'emg': 3}
@@ -51,12 +51,11 @@ def run_whole_bag(pipe, prepared, values: dict, events) -> bool:
     if isinstance(plan, str):
         pipe.whole_bag_refusal = plan
         return False
-    imu_index, logs_imu, measurements, state = plan
-    for j, (i, m) in enumerate(zip(imu_index.tolist(), measurements)):
-        log_ns = int(logs_imu[j])
+    imu_index, logs_imu, pipe.sample_rows, state = plan
+    for j, (i, log_ns) in enumerate(zip(imu_index.tolist(), logs_imu.tolist())):
         if pipe.diagnostics_due(log_ns):
             state.restore(pipe.assembler, j)
-        pipe.add_sample(i, m, log_ns)
+        pipe.add_sample(i, j, log_ns)
     state.restore(pipe.assembler, None)
     pipe.last_diagnostics(int(events[2][-1]))
     return True
@@ -107,8 +106,8 @@ def _increasing(stamps: np.ndarray) -> bool:
 
 
 def _plan(pipe, prepared, values: dict, events):
-    """(IMU row per sample, their log times, their Measurements, the _State), or the condition
-    of the module doc that does not hold."""
+    """(IMU row per sample, their log times, their Measurements as MeasurementRows, the
+    _State), or the condition of the module doc that does not hold."""
     config, sync = pipe.config, pipe.config.sync
     if pipe.checks_frames or sync.hold or not pipe.batched:
         return 'frames to check, sensors held or no batch stepping'
@@ -139,13 +138,13 @@ def _plan(pipe, prepared, values: dict, events):
     if ((before >= 0) & (logs[sensor_pos] - logs[imu_pos[np.maximum(before, 0)]]
                          <= pipe.max_wait_ns)).any():
         return 'a message logged within max_wait_s after an IMU message'
-    columns = {'stamp': t.tolist(), 'gyro_y': gyro.tolist(), 'acc_z': acc.tolist()}
+    columns = {}
     channels, fed, used, dropouts, timed_out = {}, {}, {}, {}, {}
     for name in sync.enabled:
         kind = _SENSOR_KINDS[name]
         if kind not in values:
             continue
-        sensor, stamps, data, frames, checked = values[kind]
+        _, stamps, _, frames, checked = values[kind]
         if frames is not None or checked is None or not all(checked):
             return f'{name}: frames to check or values rejected'
         positions = np.flatnonzero(kinds == kind)
@@ -195,12 +194,12 @@ def _plan(pipe, prepared, values: dict, events):
         channels[name] = _Channel(name, positions, stamp, offsets, accepted_from)
         accepted_rows = rows[accepted_from:] if stamps is None else rows
         columns[name] = (take, accepted_rows[np.maximum(popped - 1, 0)] if len(accepted_rows)
-                         else np.zeros(n, np.int64), data)
+                         else np.zeros(n, np.int64), prepared.value_rows(kind))
     if sync.max_future_s > 0.0:
         every = np.concatenate(spread)
         if every.max() - every.min() >= 0.5 * sync.max_future_s:
             return 'clock offsets spread over half of max_future_s'
-    return imu_index, logs_imu, _measurements(n, columns), _State(
+    return imu_index, logs_imu, _sample_rows(t, gyro, acc, columns), _State(
         imu_offsets, channels, fed, used, dropouts, timed_out)
 
 
@@ -278,23 +277,25 @@ def _rates(stamps: list, timeout: float) -> np.ndarray:
     return np.array(out)
 
 
-def _measurements(n: int, columns: dict) -> list:
-    """The Measurement of each IMU sample from the columns of :func:`_plan`."""
-    grf = knee = emg = [None] * n
-    if 'grf' in columns:
-        take, rows, data = columns['grf']
-        grf = [data[r] if ok else None for ok, r in zip(take.tolist(), rows.tolist())]
-    if 'knee' in columns:
-        take, rows, data = columns['knee']
-        knee = [data[r] if ok else None for ok, r in zip(take.tolist(), rows.tolist())]
-    if 'emg' in columns:
-        take, rows, data = columns['emg']
-        emg = [data[r] if ok else None for ok, r in zip(take.tolist(), rows.tolist())]
-    out = []
-    for stamp, gyro, acc, g, k, e in zip(columns['stamp'], columns['gyro_y'], columns['acc_z'],
-                                         grf, knee, emg):
-        m = Measurement(stamp=stamp, gyro_y=gyro, acc_z=acc, knee=k, emg=e)
-        if g is not None:
-            m.grf_z, m.grf_x, m.grf_torque_y = g[0], g[1], GRF_TORQUE_Y_SIGN * g[2]
-        out.append(m)
-    return out
+def _sample_rows(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray, columns: dict) -> MeasurementRows:
+    """The Measurement of each IMU sample (stamp ``t``, ``gyro``, ``acc``) as step_many's
+    arrays, from the columns of :func:`_plan`: per sensor (whether the sample takes a message,
+    which, the messages' values as rows)."""
+    n = len(t)
+    values, present = np.zeros((n, len(BATCH_FIELDS))), np.zeros((n, len(BATCH_FIELDS) + 1), bool)
+    emg = np.zeros((n, len(EMG_MUSCLES)))
+    values[:, 0], values[:, 1] = gyro, acc
+    present[:, :2] = True
+    for name, (take, rows, table) in columns.items():
+        taken = table[rows[take]]
+        if name == 'grf':
+            values[take, 2], values[take, 3] = taken[:, 0], taken[:, 1]
+            values[take, 4] = GRF_TORQUE_Y_SIGN * taken[:, 2]
+            present[take, 2:5] = True
+        elif name == 'knee':
+            values[take, 5] = taken
+            present[take, 5] = True
+        else:
+            emg[take] = taken
+            present[take, 6] = True
+    return MeasurementRows(np.array(t, float), values, present, emg)
