@@ -335,3 +335,22 @@ def test_emg_arrival_stamps_are_nudged_as_one_message_at_a_time():
             newest = stamp
         _nudge_increasing(stamps)
         np.testing.assert_array_equal(stamps, expected)
+
+
+def test_measurement_rows_give_back_the_measurements_of_their_arrays():
+    """A row of MeasurementRows as a Measurement (what the whole-bag sync gives input case
+    auto for the rows it steps alone and its warm-up history) has step_many's values of that
+    row: its arrays are the row's again; built from Measurements, they are the ones given."""
+    from ankle_estimator.interface import Measurement
+    ms = [Measurement(0.01, 0.5, 9.8), Measurement(0.02, -0.1, 9.7, 700.0, 12.0, -3.5, 0.4,
+                                                   np.array([0.1, 0.2, 0.3, 0.4])),
+          Measurement(0.03, 0.2, 9.9, knee=0.3), Measurement(0.04, emg=np.array([1.0, 2, 3, 4]))]
+    given = native.MeasurementRows.of(ms)
+    assert [given[k] for k in range(len(ms))] == ms
+    built = native.MeasurementRows(*given.arrays)
+    again = native.measurement_arrays([built[k] for k in range(len(ms))])
+    for a, b in zip(again, given.arrays):
+        np.testing.assert_array_equal(a, b)
+    assert built[0].grf_z is None and built[2].knee == 0.3 and built[3].gyro_y is None
+    tail = built.rows(1, 3)
+    assert len(tail) == 2 and tail[0].grf_torque_y == -3.5 and tail.values.flags.c_contiguous
