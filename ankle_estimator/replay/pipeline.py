@@ -538,25 +538,32 @@ class ReplayInput:
                 and len(v) == 0 == len(e) else np.nan for names, p, v, e in self.values[_KNEE][2]])
         self._events = {}
 
-    def checked(self, kind: int, values: list, limits) -> tuple:
-        """(values, checked) of the messages of sensor ``kind``: ``checked[i]`` True where
-        message ``i`` passes the assembler's value check with ``limits`` (on the whole topic:
-        :func:`~ankle_estimator.core.sync.valid_values`; the knee's where a message names only
-        the knee, with one position and no velocity or effort, its position within the limits),
-        its value then the one the check accepts; the others are checked per message."""
+    def passes(self, kind: int, limits) -> Optional[np.ndarray]:
+        """Per message of sensor ``kind``, whether it passes the assembler's value check with
+        ``limits`` on the whole topic (a bool array: :func:`~ankle_estimator.core.sync.valid_values`;
+        the knee's where a message names only the knee, with one position and no velocity or
+        effort, its position within the limits); None for a topic checked per message."""
         rows = self._rows.get(kind)
         if rows is None:
-            return values, None
+            return None
         if kind == _KNEE:
             lo, hi = limits.knee
-            ok = np.isfinite(rows) & (lo <= rows) & (rows <= hi)
-            accepted = rows.tolist()
+            return np.isfinite(rows) & (lo <= rows) & (rows <= hi)
+        return valid_values('grf' if kind == _GRF else 'emg', rows, limits)
+
+    def checked(self, kind: int, values: list, limits) -> tuple:
+        """(values, checked) of the messages of sensor ``kind``: ``checked[i]`` True where
+        message ``i`` passes the check on the whole topic (:meth:`passes`), its value then the
+        one the check accepts; the others are checked per message."""
+        ok = self.passes(kind, limits)
+        if ok is None:
+            return values, None
+        if kind == _KNEE:
+            accepted = self._rows[kind].tolist()
             return [a if good else v for a, good, v in zip(accepted, ok.tolist(), values)], \
                 ok.tolist()
-        sensor = 'grf' if kind == _GRF else 'emg'
-        ok = valid_values(sensor, rows, limits)
         if kind == _EMG:        # the arrays the check makes (the GRF's tuples are its values)
-            accepted = list(np.array(rows, float))
+            accepted = list(np.array(self._rows[kind], float))
             values = [a if good else v for a, good, v in zip(accepted, ok.tolist(), values)]
         return values, ok.tolist()
 
@@ -594,10 +601,10 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
     pipe = NodePipeline(estimator, config, *prepared.imu[:4],
                         _unless_all(prepared.imu[4], frames.get('imu', '')),
                         batch=batch and can_step_many(estimator))
-    values = {}
-    for kind, (sensor, stamps, data, ids) in prepared.values.items():
-        data, checked = prepared.checked(kind, data, config.sync.limits)
-        values[kind] = sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')), checked
+    limits = config.sync.limits
+    values = {kind: (sensor, stamps, data, _unless_all(ids, frames.get(sensor, '')),
+                     prepared.passes(kind, limits))
+              for kind, (sensor, stamps, data, ids) in prepared.values.items()}
     bar = _progress_bar(len(prepared.imu[0]), progress)
     try:
         events = prepared.events(config.sync.enabled)
@@ -605,7 +612,10 @@ def replay_bagdata(bag, estimator, config: NodeConfig, progress: bool = False,
                 run_whole_bag(pipe, prepared, values, events):
             if bar is not None:
                 bar.update(bar.total - bar.n)
-        else:
+        else:                   # message by message: the values as the check accepts them
+            for kind, (sensor, stamps, data, ids, _) in values.items():
+                data, checked = prepared.checked(kind, data, limits)
+                values[kind] = sensor, stamps, data, ids, checked
             run = pipe.run_by_stamp if match == 'stamp' else pipe.run
             run(events, values, bar)
     finally:

@@ -8,7 +8,7 @@ can show that nothing else could happen (else it returns False and the replay go
 message, the oracle, as before):
 
 * every message is accepted: no frame to check (all as expected), the values pass the checks
-  (:meth:`ReplayInput.checked <ankle_estimator.replay.pipeline.ReplayInput.checked>` for the
+  (:meth:`ReplayInput.passes <ankle_estimator.replay.pipeline.ReplayInput.passes>` for the
   whole topic; the IMU's within its limits), each topic's stamps finite, positive and strictly
   increasing in log order, the IMU's gaps at most ``max_gap_s`` (no new timeline), no stamp
   judged to be in the future (the offsets ``stamp - log time`` of all messages spread over less
@@ -144,8 +144,8 @@ def _plan(pipe, prepared, values: dict, events):
         kind = _SENSOR_KINDS[name]
         if kind not in values:
             continue
-        _, stamps, _, frames, checked = values[kind]
-        if frames is not None or checked is None or not all(checked):
+        _, stamps, _, frames, passes = values[kind]
+        if frames is not None or passes is None or not passes.all():
             return f'{name}: frames to check or values rejected'
         positions = np.flatnonzero(kinds == kind)
         if not len(positions):
