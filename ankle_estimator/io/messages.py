@@ -273,10 +273,8 @@ def decode_rows(topic: str, rows: np.ndarray):
 
 
 def _objects(items) -> np.ndarray:
-    out = np.empty(len(items), object)
-    for i, item in enumerate(items):
-        out[i] = item
-    return out
+    """A 1-d object array of ``items`` (tuples stay elements, not rows of a 2-d array)."""
+    return np.fromiter(items, dtype=object, count=len(items))
 
 
 def _as_sent(topic: str, frames: list, joint_states=None, emg=None) -> dict:
