@@ -38,7 +38,7 @@ def read_fixed_size(path, types: dict) -> Optional[dict]:
     from mcap.reader import make_reader
     if os.path.getsize(path) == 0:      # nothing to map (the per-message reader reports it)
         return None
-    data = np.memmap(path, np.uint8, mode='r')    # the page cache itself, not a copy of it
+    data = np.memmap(path, np.uint8, mode='r').view(np.ndarray)   # the page cache, not a copy
     with open(path, 'rb') as stream:
         try:
             summary = make_reader(stream).get_summary()
