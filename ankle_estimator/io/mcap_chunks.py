@@ -13,7 +13,6 @@ chunk index, a compression it does not know, a message index or record that does
 the index says, payloads of different sizes, a channel of an unexpected type): the caller then
 reads the file with the per-message reader, which handles (and reports) all of that.
 """
-import os
 import struct
 from collections import defaultdict
 from io import SEEK_END, BytesIO
@@ -34,11 +33,11 @@ def read_fixed_size(path, types: dict) -> Optional[dict]:
     """The messages of the topics ``types`` ({topic: ROS message type}) in MCAP file ``path``,
     as ``({topic: (rows, log_ns)}, the file's other topics)``: ``rows`` an ``(n, size)`` uint8 array of CDR payloads,
     ``log_ns`` their (n,) int64 log times [ns], in the file's log-time order (ties: file
-    order). None when the file does not fit this fast path (module doc)."""
+    order). None when the file does not fit this fast path (module doc). The file is read into
+    memory (a copy: mapping it would be ~0.03 s faster on a 57 MB bag, but a file truncated by
+    another process while mapped ends this one with SIGBUS)."""
     from mcap.reader import make_reader
-    if os.path.getsize(path) == 0:      # nothing to map (the per-message reader reports it)
-        return None
-    data = np.memmap(path, np.uint8, mode='r').view(np.ndarray)   # the page cache, not a copy
+    data = np.fromfile(path, np.uint8)
     with open(path, 'rb') as stream:
         try:
             summary = make_reader(stream).get_summary()
