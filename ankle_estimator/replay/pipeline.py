@@ -569,8 +569,8 @@ class ReplayInput:
 
     def value_rows(self, kind: int) -> np.ndarray:
         """The values of sensor ``kind``'s messages, one row a message (float64; the knee's
-        positions 1-d): where :meth:`checked` passes every message, the numbers of the values
-        it returns."""
+        positions 1-d): where :meth:`passes` passes every message, the numbers of the values
+        :meth:`checked` returns."""
         return np.asarray(self._rows[kind], float)
 
     def events(self, sensors) -> tuple:
