@@ -44,6 +44,8 @@ estimate per IMU sample that the node would estimate, with that sample's header 
 ``/diagnostics`` once per second of bag time and once at its end. The output depends only on
 the inputs (no wall clock), so replaying twice gives the same bag.
 """
+import bisect
+import itertools
 import sys
 import warnings
 from collections import deque
@@ -324,10 +326,21 @@ class NodePipeline:
         """The IMU messages' frame ids are checked sample by sample (a frame is configured)."""
         return self._frames is not None
 
-    def diagnostics_due(self, log_ns: int) -> bool:
-        """A /diagnostics period has ended by log time ``log_ns`` [ns]: the sample logged then
-        reports it (the assembler's counters as of that sample)."""
-        return self._next_diag_ns is not None and log_ns >= self._next_diag_ns
+    def samples_before_diagnostics(self, logs_ns: list, start: int) -> int:
+        """The first of the samples ``start``, ``start + 1``, ... (logged at ``logs_ns`` [ns],
+        non-decreasing) by whose log time a /diagnostics period has ended (that sample reports
+        it, with the assembler's counters as of that sample), ``len(logs_ns)`` if none;
+        ``start + 1`` before the first sample (which starts the periods)."""
+        if self._next_diag_ns is None:
+            return start + 1
+        return bisect.bisect_left(logs_ns, self._next_diag_ns, start)
+
+    def add_samples(self, index: list, logs_ns: list, start: int, stop: int) -> None:
+        """:meth:`add_sample` of samples ``start`` to ``stop`` (IMU samples ``index[k]``, rows
+        ``k`` of :attr:`sample_rows`, logged at ``logs_ns[k]``), none of them after the end of a
+        /diagnostics period (:meth:`samples_before_diagnostics`)."""
+        self._deferred.extend(zip(index[start:stop], range(start, stop), itertools.repeat(False)))
+        self._maybe_diagnostics(logs_ns[stop - 1])
 
     def add_sample(self, i: int, row: int, log_ns: int) -> None:
         """IMU sample ``i`` logged at ``log_ns`` [ns], already matched into row ``row`` of

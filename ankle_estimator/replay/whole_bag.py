@@ -52,10 +52,17 @@ def run_whole_bag(pipe, prepared, values: dict, events) -> bool:
         pipe.whole_bag_refusal = plan
         return False
     imu_index, logs_imu, pipe.sample_rows, state = plan
-    for j, (i, log_ns) in enumerate(zip(imu_index.tolist(), logs_imu.tolist())):
-        if pipe.diagnostics_due(log_ns):
-            state.restore(pipe.assembler, j)
-        pipe.add_sample(i, j, log_ns)
+    index, logs = imu_index.tolist(), logs_imu.tolist()     # logs non-decreasing (log order)
+    j = 0
+    while j < len(index):
+        stop = pipe.samples_before_diagnostics(logs, j)
+        if stop > j:                    # none of them reports a /diagnostics period
+            pipe.add_samples(index, logs, j, stop)
+            j = stop
+            continue
+        state.restore(pipe.assembler, j)    # the assembler's counters as of this sample
+        pipe.add_sample(index[j], j, logs[j])
+        j += 1
     state.restore(pipe.assembler, None)
     pipe.last_diagnostics(int(events[2][-1]))
     return True
