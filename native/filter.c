@@ -241,7 +241,6 @@ static void bump(Filter *f, int sensor, int kind)
     f->s[sensor].count[kind]++;
 }
 
-/* FilterEstimator._valid: 1 and *value if usable; counts a rejected or stuck value. */
 /* in_range (filters/estimators.py): `in` if it is finite within the sensor's valid range, else
  * not present. */
 Opt in_range(const FilterParams *p, int sensor, Opt in)
@@ -250,6 +249,7 @@ Opt in_range(const FilterParams *p, int sensor, Opt in)
     return in;
 }
 
+/* FilterEstimator._valid: 1 and *value if usable; counts a rejected or stuck value. */
 static int valid(Filter *f, int sensor, Opt in, double *value)
 {
     SensorStat *st = &f->s[sensor];

@@ -39,6 +39,7 @@ class BodyMassEstimator:
     MIN_FORCE_N = 150.0
     SWING_SHARE = 0.05     # foot unloaded: F_z below this share of the body weight [1]
     ABOVE_SHARE = 0.25     # a first cluster: at most this share of the ratios above it [1]
+    NEAR_KG = 2.0          # the cluster: the ratios this close to the histogram's mode [kg]
 
     def __init__(self, fixed_kg: Optional[float], prior_kg: float, window: int = 4000,
                  min_samples: int = 20, every: int = 100, stride_s: float = 3.0,
@@ -84,18 +85,18 @@ class BodyMassEstimator:
             if self._converged:
                 self.value = centre
             elif size >= self.cluster_min and \
-                    np.count_nonzero(ratios > centre + 2.0) <= self.ABOVE_SHARE * ratios.size:
+                    np.count_nonzero(ratios > centre + self.NEAR_KG) <= self.ABOVE_SHARE * ratios.size:
                 self.value, self._converged = centre, True
 
-    @staticmethod
-    def _cluster(ratios: np.ndarray):
+    @classmethod
+    def _cluster(cls, ratios: np.ndarray):
         """(centre [kg], size) of the single-support cluster of ``ratios``: the median of the
-        ratios within 2 kg of the smoothed histogram's mode and how many they are; (None, 0)
-        if no ratio is in 20-200 kg."""
+        ratios within ``NEAR_KG`` of the smoothed histogram's mode and how many they are;
+        (None, 0) if no ratio is in 20-200 kg."""
         counts, edges = np.histogram(ratios, bins=np.arange(20.0, 200.5, 0.5))
         if not counts.any():
             return None, 0
         smooth = np.convolve(counts, [1, 2, 3, 2, 1], mode='same')
         mode = 0.5 * (edges[np.argmax(smooth)] + edges[np.argmax(smooth) + 1])
-        near = ratios[np.abs(ratios - mode) <= 2.0]
+        near = ratios[np.abs(ratios - mode) <= cls.NEAR_KG]
         return (float(np.median(near)) if near.size else mode), near.size

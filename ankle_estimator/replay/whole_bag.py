@@ -242,14 +242,7 @@ def _nudge_increasing(stamps: np.ndarray) -> None:
 
 def _imu_periods(t: np.ndarray) -> np.ndarray:
     """The assembler's smoothed IMU period after each sample (NaN after the first)."""
-    out, period, previous = [], math.nan, None
-    for stamp in t.tolist():
-        if previous is not None:
-            interval = stamp - previous
-            period = interval if math.isnan(period) else period + 0.1 * (interval - period)
-        out.append(period)
-        previous = stamp
-    return np.array(out)
+    return _rates(t.tolist(), math.inf)
 
 
 def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowance, timeout,
@@ -273,7 +266,7 @@ def _emg_never_waited(positions, imu_pos, fed_before, stamp, dropped, t, allowan
 
 def _rates(stamps: list, timeout: float) -> np.ndarray:
     """A sensor channel's smoothed interval after each accepted stamp (``_Channel.push``; NaN
-    until it has one)."""
+    until it has one): the intervals up to ``timeout`` [s] count (the IMU's: every one)."""
     out, period, newest = [], math.nan, None
     for stamp in stamps:
         if newest is not None and stamp - newest <= timeout:
