@@ -112,6 +112,15 @@ def files(tmp_path_factory):
     return f
 
 
+def refusing_env(domain: int) -> dict:
+    """The environment of nodes started in parallel that should refuse to start: no discovery
+    between them (ROS_AUTOMATIC_DISCOVERY_RANGE=OFF). A dozen participants discovering each
+    other while each creates its node once deadlocked one of them inside Fast DDS (its node's
+    creation waiting on the participant's discovery lock, seen in a CI run), which is not what
+    these tests are about."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
+
+
 def run_all(commands: dict, env=None, timeout: float = 60.0) -> dict:
     """Run ``{name: argv}`` in parallel; ``{name: (returncode, stdout, stderr)}``. A process
     still running after ``timeout`` s (a node that should have refused to start) gets SIGINT."""
@@ -228,7 +237,7 @@ NODE_ERRORS = {
 def test_node_file_and_parameter_errors_are_one_line_with_exit_code_2(files):
     commands = {name: [str(BIN / 'hybrid_node'), '--ros-args', *[a.format(**files) for a in args]]
                 for name, (args, _) in NODE_ERRORS.items()}
-    for name, (rc, out, err) in run_all(commands, env=ros_env(100)).items():
+    for name, (rc, out, err) in run_all(commands, env=refusing_env(100)).items():
         lines = error_lines(out + err)
         assert rc == 2, (name, rc, out + err)
         assert len(lines) == 1 and lines[0].startswith('hybrid_node: '), (name, out + err)
@@ -244,7 +253,7 @@ def test_a_model_for_another_input_case_is_reported(files, capsys):
     node = [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=lstm', '-p', 'input_case:=II',
             '-p', f'model_path:={CASE_I}']
     results = {name: (rc, error_lines(out + err))
-               for name, (rc, out, err) in run_all({'node lstm II': node}, ros_env(101), 15).items()}
+               for name, (rc, out, err) in run_all({'node lstm II': node}, refusing_env(101), 15).items()}
     for name, options in (('replay lstm II', ['--estimator', 'lstm', '--input-case', 'II']),
                           ('replay hybrid IV', ['--estimator', 'hybrid', '--input-case', 'IV'])):
         rc, out, err = replay_cli([files['bag'], files['dir'] / name.replace(' ', '_'), '--no-progress',

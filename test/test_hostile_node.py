@@ -26,7 +26,7 @@ from sensor_msgs.msg import Imu, JointState  # noqa: E402
 from std_msgs.msg import Float32MultiArray  # noqa: E402
 
 from ankle_estimator.nodes.hybrid_node import HybridNode  # noqa: E402
-from test_file_errors import error_lines, run_all  # noqa: E402
+from test_file_errors import error_lines, refusing_env, run_all  # noqa: E402
 from test_hostile_input import interrupt_while_importing  # noqa: E402
 from test_hybrid_node import EchoEstimator, Rig  # noqa: E402
 
@@ -84,7 +84,7 @@ def test_bad_settings_stop_the_node_with_one_line_and_exit_2():
     commands = {name: [str(BIN / 'hybrid_node'), '--ros-args', '-p', 'estimator:=ukf',
                        *[a for p in params for a in ('-p', p)]]
                 for name, (params, _) in NODE_REFUSALS.items()}
-    for name, (rc, out, err) in run_all(commands, env=_env(22), timeout=60).items():
+    for name, (rc, out, err) in run_all(commands, env=refusing_env(22), timeout=60).items():
         lines = error_lines(err)
         assert rc == 2 and len(lines) == 1 and NODE_REFUSALS[name][1] in lines[0], (name, err)
 
